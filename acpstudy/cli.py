@@ -1,0 +1,251 @@
+"""``acpstudy`` command line: parses flags, calls the library, formats the answer.
+
+Every deliberate error (:class:`~acpstudy.errors.AcpStudyError`) becomes one line on stderr and
+exit status 2; a traceback means a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from .errors import AcpStudyError, ConfigError
+
+__all__ = ["main"]
+
+log = logging.getLogger("acpstudy")
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(float(text)) if "e" in text.lower() else int(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors and exit status 2, like the library's errors."""
+
+    def error(self, message: str) -> Any:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+# -- run -------------------------------------------------------------------------------------
+
+
+def add_pipeline_arguments(p: argparse.ArgumentParser, *, with_seed: bool = True) -> None:
+    """Flags shared by ``run`` and ``study create``: task, method and pipeline settings."""
+    p.add_argument("--task", required=True, help="Gymnasium task id, e.g. InvertedPendulum-v5")
+    p.add_argument("--method", default="acp", choices=["np", "ap", "pirl", "acp"], help="pipeline (default: acp)")
+    if with_seed:
+        p.add_argument("--seed", type=_non_negative_int, default=0, help="run seed (default: 0)")
+    p.add_argument("--n-exp", type=_positive_int, help="expert demonstration steps (default: the task's, Table I)")
+    p.add_argument("--n-rol", type=_positive_int, help="ACP rollout steps (default: 1000)")
+    p.add_argument("--budget", type=_positive_int, help="fine-tuning steps at most (default: 1e6)")
+    p.add_argument("--target", type=_float, help="target return G_tar (default: the task's)")
+    p.add_argument("--r-max", type=_float, help="reward bound for the extended step limit (default: the task's)")
+    p.add_argument("--tau", type=_float, help="extended step limit tolerance (default: 0.1 r_max/(1-gamma))")
+    p.add_argument("--eval-every", type=_positive_int, help="training steps between evaluations (default: 1000)")
+    p.add_argument("--eval-episodes", type=_positive_int, help="episodes per evaluation (default: 30)")
+    p.add_argument("--no-extended-step-limit", action="store_true", help="ACP ablation: roll out only to T")
+    p.add_argument("--no-residual", action="store_true", help="ACP ablation: plain MLP actor, nothing frozen")
+    p.add_argument("--expert-seed", type=_non_negative_int, help="seed of the expert (default: 0)")
+    p.add_argument("--expert-budget", type=_positive_int, help="expert training steps at most (default: the zoo's)")
+    p.add_argument(
+        "--set",
+        dest="params",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="any pipeline parameter, e.g. ppo.learning_rate=1e-4 (repeatable; `acpstudy params` lists them)",
+    )
+    p.add_argument("--cache-dir", type=Path, help="expert cache (default: $ACPSTUDY_CACHE or ~/.cache/acpstudy)")
+
+
+def pipeline_params(args: argparse.Namespace) -> dict[str, Any]:
+    """The named parameters the shared flags set (flags first, ``--set`` overrides)."""
+    from .params import parse_assignment
+
+    params: dict[str, Any] = {}
+    for flag, name in (
+        ("n_exp", "n_exp"),
+        ("n_rol", "n_rol"),
+        ("budget", "budget"),
+        ("tau", "tau"),
+        ("eval_every", "eval.every"),
+        ("eval_episodes", "eval.episodes"),
+        ("expert_seed", "expert.seed"),
+        ("expert_budget", "expert.budget"),
+    ):
+        value = getattr(args, flag, None)
+        if value is not None:
+            params[name] = value
+    if getattr(args, "no_extended_step_limit", False):
+        params["extended_step_limit"] = False
+    if getattr(args, "no_residual", False):
+        params["residual"] = False
+    for text in args.params:
+        name, value = parse_assignment(text)
+        params[name] = value
+    return params
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .data import load_trajectories
+    from .experts import load_expert
+    from .formatting import format_result
+    from .params import apply_params
+    from .pipelines import PipelineConfig, run_pipeline
+    from .tasks import get_task
+
+    task = get_task(args.task, target_return=args.target, r_max=args.r_max)
+    if task.target_note and args.target is None:
+        log.warning("%s: %s", task.env_id, task.target_note)
+    params = pipeline_params(args)
+    base = PipelineConfig(
+        task=task,
+        method=args.method,
+        seed=args.seed,
+        tau=params.get("tau"),
+        extended_step_limit=params.get("extended_step_limit", True),
+    )
+    config = apply_params(base, params)
+    expert = load_expert(args.expert, task) if args.expert else None
+    demos = load_trajectories(args.demos) if args.demos else None
+    if args.method == "np" and (expert or demos):
+        raise ConfigError("--expert and --demos need a pretraining method (ap, pirl, acp), not np")
+    result = run_pipeline(
+        config,
+        cache_dir=args.cache_dir,
+        expert=expert,
+        demonstrations=demos,
+        progress=not args.no_progress and sys.stderr.isatty(),
+    )
+    if args.json:
+        print(result.to_json(indent=2))
+    else:
+        print(format_result(result))
+    return 0
+
+
+def _cmd_tasks(args: argparse.Namespace) -> int:
+    from .formatting import format_table
+    from .tasks import registry
+
+    rows = [
+        [t.env_id, t.time_limit, t.gamma, t.r_max, t.target_return, t.target_source, t.expert_algo, t.n_exp]
+        for t in registry().values()
+    ]
+    if args.json:
+        print(json.dumps([t.to_dict() for t in registry().values()], indent=2))
+    else:
+        print(
+            format_table(
+                ["task", "T", "gamma", "r_max", "G_tar", "G_tar source", "expert", "n_exp"],
+                [[r[0], r[1], f"{r[2]:g}", f"{r[3]:g}", "-" if r[4] is None else f"{r[4]:g}", *r[5:]] for r in rows],
+                align="lrrrrllr",
+            )
+        )
+    return 0
+
+
+def _cmd_params(args: argparse.Namespace) -> int:
+    from .formatting import format_table
+    from .params import PARAMETERS
+
+    print(
+        format_table(
+            ["name", "type", "meaning"], [[p.name, p.kind.__name__, p.help] for p in PARAMETERS.values()], align="lll"
+        )
+    )
+    return 0
+
+
+# -- entry point -----------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="acpstudy", description="Actor-critic pretraining for PPO: pipelines and Optuna studies.")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    run = sub.add_parser("run", help="run one pipeline (NP, AP, PIRL or ACP) and print its step breakdown")
+    add_pipeline_arguments(run)
+    run.add_argument("--expert", type=Path, help="your own SB3 expert model (.zip) instead of the zoo-trained one")
+    run.add_argument("--demos", type=Path, help="your own demonstrations (.npz) instead of an expert")
+    run.add_argument("--json", action="store_true", help="print the full result as JSON")
+    run.add_argument("--no-progress", action="store_true", help="no progress bars")
+    run.set_defaults(handler=_cmd_run)
+
+    tasks = sub.add_parser("tasks", help="list the task registry (T, gamma, r_max, G_tar and its source, expert)")
+    tasks.add_argument("--json", action="store_true")
+    tasks.set_defaults(handler=_cmd_tasks)
+
+    params = sub.add_parser("params", help="list the pipeline parameters --set and studies accept")
+    params.set_defaults(handler=_cmd_params)
+
+    for register in _EXTENSIONS:
+        register(sub)
+    return parser
+
+
+#: Subcommand groups of other modules: each adds its parsers to the subparsers object.
+_EXTENSIONS: list[Callable[[Any], None]] = []
+
+
+def _setup(verbosity: int) -> None:
+    level = logging.WARNING if verbosity == 0 else logging.INFO if verbosity == 1 else logging.DEBUG
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    # One thread per worker process: on a 2-core machine two workers would otherwise fight.
+    import torch
+
+    torch.set_num_threads(int(os.environ.get("ACPSTUDY_TORCH_THREADS", "1")))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, or a usage error already printed as one line
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    _setup(args.verbose)
+    try:
+        return int(args.handler(args))
+    except AcpStudyError as exc:
+        print(f"acpstudy: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("acpstudy: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

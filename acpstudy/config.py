@@ -1,0 +1,214 @@
+"""Typed configuration values shared by the stages: PPO, pretraining, evaluation.
+
+Every config is a frozen dataclass validated in ``__post_init__``; a bad value raises
+:class:`~acpstudy.errors.ConfigError` naming the field, its value and the allowed range. The only
+``dict[str, Any]`` built from them is the keyword set SB3 wants, made by one method each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Literal, TypeVar
+
+from torch import nn
+
+from .errors import ConfigError
+
+__all__ = [
+    "ACTIVATIONS",
+    "BCConfig",
+    "CriticConfig",
+    "EvalConfig",
+    "PPOConfig",
+    "check_fraction",
+    "check_positive",
+    "check_positive_int",
+    "replace",
+]
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU}
+
+Schedule = Literal["constant", "linear"]
+T = TypeVar("T")
+
+
+def check_positive_int(name: str, value: int, *, minimum: int = 1) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def check_positive(name: str, value: float, *, allow_zero: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{name} must be a finite number {bound}, got {value!r}")
+
+
+def check_fraction(name: str, value: float, *, low: float = 0.0, high: float = 1.0, closed_low: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value > high or value < low or (value == low and not closed_low):
+        lo = "[" if closed_low else "("
+        raise ConfigError(f"{name} must lie in {lo}{low}, {high}], got {value!r}")
+
+
+def _check_arch(name: str, arch: tuple[int, ...]) -> None:
+    if not isinstance(arch, tuple) or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in arch):
+        raise ConfigError(f"{name} must be a tuple of positive layer widths, got {arch!r}")
+
+
+def replace(config: T, **changes: Any) -> T:
+    """``dataclasses.replace`` that re-runs validation (it does: ``__post_init__`` is called)."""
+    return dataclasses.replace(config, **changes)  # type: ignore[type-var]
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Hyperparameters of Stable-Baselines3 PPO, the network and the observation normalisation.
+
+    Defaults are SB3's; :func:`acpstudy.zoo.ppo_config` fills them from the RL Baselines3 Zoo.
+    """
+
+    learning_rate: float = 3e-4
+    learning_rate_schedule: Schedule = "constant"
+    n_steps: int = 2048
+    batch_size: int = 64
+    n_epochs: int = 10
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    clip_range_schedule: Schedule = "constant"
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    n_envs: int = 1
+    normalize_obs: bool = False
+    normalize_reward: bool = False
+    net_pi: tuple[int, ...] = (64, 64)
+    net_vf: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+    log_std_init: float = 0.0
+    ortho_init: bool = True
+    source: str = "stable-baselines3 defaults"
+
+    def __post_init__(self) -> None:
+        check_positive("ppo.learning_rate", self.learning_rate)
+        check_positive_int("ppo.n_steps", self.n_steps, minimum=2)
+        check_positive_int("ppo.batch_size", self.batch_size, minimum=2)
+        check_positive_int("ppo.n_epochs", self.n_epochs)
+        check_positive_int("ppo.n_envs", self.n_envs)
+        check_fraction("ppo.gamma", self.gamma, high=1.0)
+        check_fraction("ppo.gae_lambda", self.gae_lambda, closed_low=True)
+        check_positive("ppo.clip_range", self.clip_range)
+        check_positive("ppo.ent_coef", self.ent_coef, allow_zero=True)
+        check_positive("ppo.vf_coef", self.vf_coef)
+        check_positive("ppo.max_grad_norm", self.max_grad_norm)
+        _check_arch("ppo.net_pi", self.net_pi)
+        _check_arch("ppo.net_vf", self.net_vf)
+        if self.activation not in ACTIVATIONS:
+            raise ConfigError(f"ppo.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+        for name in ("learning_rate_schedule", "clip_range_schedule"):
+            if getattr(self, name) not in ("constant", "linear"):
+                raise ConfigError(f"ppo.{name} must be 'constant' or 'linear', got {getattr(self, name)!r}")
+        if not math.isfinite(self.log_std_init):
+            raise ConfigError(f"ppo.log_std_init must be finite, got {self.log_std_init!r}")
+
+    @property
+    def rollout_size(self) -> int:
+        """Environment steps PPO collects between two updates (``n_steps * n_envs``)."""
+        return self.n_steps * self.n_envs
+
+    def policy_kwargs(self) -> dict[str, Any]:
+        """``policy_kwargs`` for SB3's ``ActorCriticPolicy``."""
+        return {
+            "net_arch": {"pi": list(self.net_pi), "vf": list(self.net_vf)},
+            "activation_fn": ACTIVATIONS[self.activation],
+            "log_std_init": self.log_std_init,
+            "ortho_init": self.ortho_init,
+        }
+
+    def ppo_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for ``stable_baselines3.PPO`` (without policy, env and seed)."""
+        return {
+            "learning_rate": _schedule(self.learning_rate, self.learning_rate_schedule),
+            "n_steps": self.n_steps,
+            # SB3 only warns when batch_size exceeds the rollout and then uses the whole rollout
+            # (the zoo's InvertedPendulum entry asks for 64 of 32); do the same without the warning.
+            "batch_size": min(self.batch_size, self.rollout_size),
+            "n_epochs": self.n_epochs,
+            "gamma": self.gamma,
+            "gae_lambda": self.gae_lambda,
+            "clip_range": _schedule(self.clip_range, self.clip_range_schedule),
+            "ent_coef": self.ent_coef,
+            "vf_coef": self.vf_coef,
+            "max_grad_norm": self.max_grad_norm,
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["net_pi"] = list(self.net_pi)
+        d["net_vf"] = list(self.net_vf)
+        return d
+
+
+def _schedule(value: float, kind: Schedule) -> Any:
+    if kind == "constant":
+        return value
+    # SB3 calls schedules with progress_remaining, going from 1 to 0 over training.
+    return _LinearSchedule(value)
+
+
+@dataclass(frozen=True)
+class _LinearSchedule:
+    """The zoo's ``lin_<x>``: ``x * progress_remaining`` (picklable, unlike a lambda)."""
+
+    initial: float
+
+    def __call__(self, progress_remaining: float) -> float:
+        return progress_remaining * self.initial
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    """Behavioural cloning of the actor (paper, Sec. Actor Pretraining)."""
+
+    learning_rate: float = 1e-3
+    epochs: int = 200
+    batch_size: int = 64
+    #: Gaussian log-std, fixed during BC and PPO's starting value afterwards (paper: e^-2).
+    log_std: float = -2.0
+
+    def __post_init__(self) -> None:
+        check_positive("bc.learning_rate", self.learning_rate)
+        check_positive_int("bc.epochs", self.epochs)
+        check_positive_int("bc.batch_size", self.batch_size)
+        if not math.isfinite(self.log_std):
+            raise ConfigError(f"bc.log_std must be finite, got {self.log_std!r}")
+
+
+@dataclass(frozen=True)
+class CriticConfig:
+    """Critic regression onto Monte-Carlo returns of the rollouts (paper, Sec. Critic Pretraining)."""
+
+    learning_rate: float = 1e-3
+    epochs: int = 100
+    batch_size: int = 64
+
+    def __post_init__(self) -> None:
+        check_positive("critic.learning_rate", self.learning_rate)
+        check_positive_int("critic.epochs", self.epochs)
+        check_positive_int("critic.batch_size", self.batch_size)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """How fine-tuning is evaluated: every ``every`` training steps, ``episodes`` episodes at once."""
+
+    every: int = 1000
+    episodes: int = 30
+    deterministic: bool = True
+
+    def __post_init__(self) -> None:
+        check_positive_int("eval.every", self.every)
+        check_positive_int("eval.episodes", self.episodes)

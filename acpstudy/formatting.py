@@ -1,0 +1,64 @@
+"""Plain-text tables for the terminal (kept out of the CLI, which only parses and dispatches)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from .pipelines import PipelineResult
+
+__all__ = ["format_result", "format_table"]
+
+
+def format_table(header: Sequence[str], rows: Sequence[Sequence[object]], *, align: str | None = None) -> str:
+    """A fixed-width table; ``align`` is one of 'l'/'r' per column (default: first left, rest right)."""
+    cells = [[str(c) for c in header]] + [[_cell(c) for c in row] for row in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    align = align or "l" + "r" * (len(header) - 1)
+    lines = []
+    for k, row in enumerate(cells):
+        parts = [c.ljust(w) if a == "l" else c.rjust(w) for c, w, a in zip(row, widths, align)]
+        lines.append("  ".join(parts).rstrip())
+        if k == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _cell(value: object) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return f"{value:,}"
+    if isinstance(value, float):
+        return f"{value:,.1f}"
+    return "" if value is None else str(value)
+
+
+def format_result(r: PipelineResult) -> str:
+    """The step breakdown of one run, the way the paper's Table I counts it."""
+    walls = r.wall_seconds
+    rows: list[list[object]] = [
+        ["n_exp", r.n_exp, walls.get("demonstrations"), _expert_note(r)],
+        ["n_rol", r.n_rol, walls.get("rollouts"), f"rollouts to T_ext = {r.t_ext:,}" if r.t_ext else ""],
+        ["n_fro", r.n_fro, None, "PIRL: actor frozen" if r.method == "pirl" else ""],
+        ["n_fine", r.n_fine, walls.get("finetune"), "PPO fine-tuning"],
+        ["n_tot", r.n_tot, None, "n_exp + n_rol + n_fro + n_fine"],
+        ["evaluation", r.eval_steps, walls.get("evaluation"), f"not counted; {len(r.curve)} evaluations"],
+    ]
+    table = format_table(["steps", "count", "wall s", "note"], rows, align="lrrl")
+    status = "reached" if r.reached else "did NOT reach"
+    head = (
+        f"{r.method.upper()} on {r.env_id}, seed {r.seed}: {status} G_tar = {r.target:g} "
+        f"({r.config['task']['target_source']})"
+    )
+    returns = f"return: final {r.final_return:.1f}"
+    if r.pretrained_return is not None:
+        returns = f"return: pretrained {r.pretrained_return:.1f} -> final {r.final_return:.1f}"
+    return f"{head}\n{table}\n{returns}"
+
+
+def _expert_note(r: PipelineResult) -> str:
+    if r.expert is None:
+        return ""
+    if r.expert.get("achieved_return") is not None:
+        return f"expert {r.expert['algo']}, return {r.expert['achieved_return']:.1f}"
+    return str(r.expert.get("source", ""))

@@ -1,0 +1,149 @@
+"""Observation and reward normalisation that stays consistent from pretraining to fine-tuning.
+
+The zoo wraps most MuJoCo tasks in SB3's ``VecNormalize``. Two facts decide whether ACP helps
+(DESIGN.md, pitfalls):
+
+* BC and the critic learn on observations normalised with the demonstration statistics, so
+  fine-tuning must start from those statistics and, by default, keep them: letting them drift
+  undid the pretrained critic (InvertedPendulum: median ACP n_tot ~35k with drifting statistics,
+  ~5k with frozen ones). SB3's ``training`` flag freezes observations and rewards together;
+  :class:`FrozenRunningMeanStd` freezes only the observation statistics.
+* With ``norm_reward``, SB3's critic learns returns of rewards divided by the running std of the
+  discounted return (clipped at ±10). Critic targets therefore use rewards scaled the same way,
+  and fine-tuning's ``VecNormalize`` starts with that same return statistic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+from .config import PPOConfig
+
+__all__ = [
+    "CLIP_OBS",
+    "CLIP_REWARD",
+    "EPSILON",
+    "FrozenRunningMeanStd",
+    "Normalizer",
+    "observation_statistics",
+    "return_statistics",
+    "wrap_vec_normalize",
+]
+
+#: SB3 VecNormalize defaults, which the zoo keeps.
+CLIP_OBS = 10.0
+CLIP_REWARD = 10.0
+EPSILON = 1e-8
+
+
+class FrozenRunningMeanStd(RunningMeanStd):
+    """Statistics that ignore updates: ``VecNormalize`` keeps normalising with them unchanged."""
+
+    @classmethod
+    def of(cls, rms: RunningMeanStd) -> FrozenRunningMeanStd:
+        frozen = cls(shape=rms.mean.shape)
+        frozen.mean = np.array(rms.mean, dtype=np.float64, copy=True)
+        frozen.var = np.array(rms.var, dtype=np.float64, copy=True)
+        frozen.count = float(rms.count)
+        return frozen
+
+    def update(self, arr: np.ndarray) -> None:  # noqa: ARG002 - deliberately ignored
+        return None
+
+    def update_from_moments(self, batch_mean: np.ndarray, batch_var: np.ndarray, batch_count: float) -> None:  # noqa: ARG002
+        return None
+
+
+def observation_statistics(observations: np.ndarray) -> RunningMeanStd:
+    """Mean and variance of the given observations, as SB3's ``RunningMeanStd``."""
+    rms = RunningMeanStd(shape=observations.shape[1:])
+    rms.update(np.asarray(observations, dtype=np.float64))
+    return rms
+
+
+def return_statistics(
+    rewards: np.ndarray, episode_ends: np.ndarray, timesteps: np.ndarray, *, gamma: float, time_limit: int
+) -> RunningMeanStd:
+    """The return statistic ``VecNormalize`` would hold after seeing these steps in fine-tuning.
+
+    ``VecNormalize`` keeps ``ret = ret * gamma + r`` per environment, resets it at episode ends
+    and tracks the variance of ``ret``. Fine-tuning episodes end at the time limit ``T``, so
+    steps at ``t >= T`` (rollouts run to ``T_ext``) are left out and ``t = T - 1`` ends an episode.
+    """
+    keep = timesteps < time_limit
+    ends = np.logical_or(episode_ends, timesteps == time_limit - 1)
+    running = np.empty(int(keep.sum()), dtype=np.float64)
+    ret, j = 0.0, 0
+    for r, end, k in zip(rewards, ends, keep):
+        if not k:
+            continue
+        ret = ret * gamma + float(r)
+        running[j] = ret
+        j += 1
+        if end:
+            ret = 0.0
+    rms = RunningMeanStd(shape=())
+    # Batch update == SB3's one-sample-at-a-time updates (Chan et al.'s formula is exact).
+    rms.update(running)
+    return rms
+
+
+@dataclass(frozen=True)
+class Normalizer:
+    """The observation normalisation and reward scale of one pipeline, fixed by pretraining."""
+
+    obs_rms: RunningMeanStd | None  #: None: observations are not normalised
+    ret_rms: RunningMeanStd | None = None  #: None: rewards are not normalised
+    clip_obs: float = CLIP_OBS
+    clip_reward: float = CLIP_REWARD
+
+    def observations(self, obs: np.ndarray) -> np.ndarray:
+        """Exactly ``VecNormalize.normalize_obs``."""
+        if self.obs_rms is None:
+            return np.asarray(obs, dtype=np.float32)
+        out = np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + EPSILON), -self.clip_obs, self.clip_obs)
+        return out.astype(np.float32)
+
+    @property
+    def reward_scale(self) -> float:
+        """Factor ``VecNormalize.normalize_reward`` multiplies rewards by (before clipping)."""
+        return 1.0 if self.ret_rms is None else float(1.0 / np.sqrt(float(self.ret_rms.var) + EPSILON))
+
+    @property
+    def reward_clip(self) -> float | None:
+        return None if self.ret_rms is None else self.clip_reward
+
+
+def wrap_vec_normalize(
+    venv: VecEnv,
+    ppo: PPOConfig,
+    *,
+    obs_rms: RunningMeanStd | None = None,
+    ret_rms: RunningMeanStd | None = None,
+    freeze_obs: bool = False,
+) -> VecEnv:
+    """Wrap ``venv`` in ``VecNormalize`` as the zoo does, starting from the given statistics.
+
+    ``freeze_obs`` keeps the observation statistics fixed while the return statistic keeps
+    updating. Returns ``venv`` unchanged when the task is not normalised.
+    """
+    if not (ppo.normalize_obs or ppo.normalize_reward):
+        return venv
+    vn = VecNormalize(
+        venv,
+        norm_obs=ppo.normalize_obs,
+        norm_reward=ppo.normalize_reward,
+        gamma=ppo.gamma,
+        clip_obs=CLIP_OBS,
+        clip_reward=CLIP_REWARD,
+        epsilon=EPSILON,
+    )
+    if ppo.normalize_obs and obs_rms is not None:
+        vn.obs_rms = FrozenRunningMeanStd.of(obs_rms) if freeze_obs else obs_rms.copy()  # type: ignore[assignment]
+    if ppo.normalize_reward and ret_rms is not None:
+        vn.ret_rms = ret_rms.copy()
+    return vn

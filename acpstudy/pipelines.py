@@ -1,0 +1,373 @@
+"""The paper's four pipelines as library functions: ``PipelineConfig -> PipelineResult``.
+
+=======  ================  ==========================================  =====================================
+method   actor init        critic init                                 fine-tuning
+=======  ================  ==========================================  =====================================
+NP       random            random                                      PPO (the zoo's network exactly)
+AP       BC on D_exp       random                                      PPO
+PIRL     BC on D_exp       random                                      PPO, actor frozen until the value
+                                                                       loss converges (change < 10%)
+ACP      BC on D_exp       MSE onto returns of D_rol, rolled out by    PPO; residual actor: backbone frozen
+                           the BC policy up to T_ext
+=======  ================  ==========================================  =====================================
+
+Step accounting, the paper's headline metric: ``n_tot = n_exp + n_rol + n_fro + n_fine``, every
+environment step taken for data or training. Evaluation steps are reported apart; expert
+training is not counted (the expert is assumed given).
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecNormalize
+
+from .config import BCConfig, CriticConfig, EvalConfig, PPOConfig, check_fraction, check_positive_int
+from .data import Trajectories, extended_step_limit
+from .envs import make_vec_env
+from .errors import ConfigError, DataError, TaskError
+from .evaluation import VectorEvaluator
+from .experts import Expert, ExpertConfig, collect_demonstrations, get_expert
+from .finetune import CurvePoint, FineTuneConfig, Reporter, fine_tune
+from .normalization import Normalizer, observation_statistics, return_statistics, wrap_vec_normalize
+from .policies import build_policy, policy_spec
+from .pretraining import FitReport, behavioural_cloning, critic_targets, pretrain_critic, rollout_policy
+from .provenance import collect_provenance
+from .seeding import stage_seeds
+from .tasks import TaskSpec
+
+__all__ = ["Method", "PipelineConfig", "PipelineResult", "default_cache_dir", "run_pipeline"]
+
+
+class Method(str, enum.Enum):
+    NP = "np"
+    AP = "ap"
+    PIRL = "pirl"
+    ACP = "acp"
+
+    @property
+    def pretrained(self) -> bool:
+        return self is not Method.NP
+
+
+def default_cache_dir() -> Path:
+    """``$ACPSTUDY_CACHE`` or ``~/.cache/acpstudy``: experts and demonstrations live here."""
+    return Path(os.environ.get("ACPSTUDY_CACHE", Path.home() / ".cache" / "acpstudy"))
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Everything one pipeline run depends on. ``None`` fields take the task's default."""
+
+    task: TaskSpec
+    method: Method
+    seed: int = 0
+    n_exp: int | None = None  #: expert demonstration steps (None: the task's, Table I)
+    n_rol: int = 1000  #: ACP rollout steps (whole episodes: the result may hold a few more)
+    budget: int = 1_000_000  #: fine-tuning steps at most (n_fro + n_fine)
+    tau: float | None = None  #: extended step limit tolerance (None: the task's default)
+    extended_step_limit: bool = True  #: ACP ablation switch
+    residual: bool = True  #: ACP ablation switch
+    head_arch: tuple[int, ...] | None = None  #: residual head's hidden layers (None: one, backbone-wide)
+    freeze_obs_stats: bool = True  #: keep pretraining's observation statistics during fine-tuning
+    pirl_threshold: float = 0.1
+    ppo: PPOConfig | None = None  #: None: the task's (the zoo's)
+    bc: BCConfig = field(default_factory=BCConfig)
+    critic: CriticConfig = field(default_factory=CriticConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.method, Method):
+            try:
+                object.__setattr__(self, "method", Method(self.method))
+            except ValueError:
+                raise ConfigError(f"method must be one of np, ap, pirl, acp; got {self.method!r}") from None
+        check_positive_int("seed", self.seed, minimum=0)
+        if self.n_exp is not None:
+            check_positive_int("n_exp", self.n_exp)
+        check_positive_int("n_rol", self.n_rol)
+        check_positive_int("budget", self.budget)
+        check_fraction("pirl_threshold", self.pirl_threshold, high=10.0)
+        if self.task.target_return is None:
+            raise TaskError(f"{self.task.env_id} has no default target return ({self.task.target_note}); give one")
+        if self.uses_extended_step_limit:
+            if self.task.r_max is None:
+                raise ConfigError(
+                    f"ACP's extended step limit needs the reward bound r_max of {self.task.env_id}: "
+                    "give --r-max, or disable it with --no-extended-step-limit"
+                )
+            self.t_ext  # noqa: B018 - validates tau against r_max / (1 - gamma)
+
+    # -- resolved values -----------------------------------------------------------------------
+    @property
+    def expert_steps(self) -> int:
+        return self.n_exp if self.n_exp is not None else self.task.n_exp
+
+    @property
+    def ppo_config(self) -> PPOConfig:
+        return self.ppo if self.ppo is not None else self.task.ppo
+
+    @property
+    def uses_extended_step_limit(self) -> bool:
+        return self.method is Method.ACP and self.extended_step_limit
+
+    @property
+    def uses_residual(self) -> bool:
+        return self.method is Method.ACP and self.residual
+
+    @property
+    def tolerance(self) -> float | None:
+        return self.tau if self.tau is not None else self.task.default_tau
+
+    @property
+    def t_ext(self) -> int:
+        """Rollout step limit: ``T_ext`` with the extended step limit, else ``T``."""
+        if not self.uses_extended_step_limit:
+            return self.task.time_limit
+        assert self.task.r_max is not None and self.tolerance is not None  # checked in __post_init__
+        return extended_step_limit(self.task.time_limit, self.ppo_config.gamma, self.tolerance, self.task.r_max)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "task": self.task.to_dict(),
+            "method": self.method.value,
+            "seed": self.seed,
+            "n_exp": self.expert_steps if self.method.pretrained else 0,
+            "n_rol": self.n_rol if self.method is Method.ACP else 0,
+            "budget": self.budget,
+            "tau": self.tolerance if self.uses_extended_step_limit else None,
+            "t_ext": self.t_ext if self.method is Method.ACP else None,
+            "extended_step_limit": self.uses_extended_step_limit,
+            "residual": self.uses_residual,
+            "head_arch": list(self.head_arch) if self.head_arch else None,
+            "freeze_obs_stats": self.freeze_obs_stats,
+            "pirl_threshold": self.pirl_threshold if self.method is Method.PIRL else None,
+            "ppo": self.ppo_config.to_dict(),
+            "bc": asdict(self.bc),
+            "critic": asdict(self.critic),
+            "eval": asdict(self.eval),
+            "expert": asdict(self.expert),
+        }
+
+
+@dataclass(frozen=True)
+class PipelineResult:
+    """The outcome of one pipeline run, with where it came from."""
+
+    env_id: str
+    method: str
+    seed: int
+    n_exp: int
+    n_rol: int
+    n_fro: int
+    n_fine: int
+    reached: bool
+    target: float
+    final_return: float
+    pretrained_return: float | None  #: return of the pretrained policy before fine-tuning (step 0)
+    eval_steps: int  #: evaluation steps, not part of n_tot
+    curve: tuple[CurvePoint, ...]
+    wall_seconds: dict[str, float]
+    seeds: dict[str, int]
+    config: dict[str, Any]
+    provenance: dict[str, Any]
+    expert: dict[str, Any] | None = None
+    bc: FitReport | None = None
+    critic: FitReport | None = None
+    t_ext: int | None = None
+    pirl_value_losses: tuple[float, ...] = ()
+
+    @property
+    def n_tot(self) -> int:
+        return self.n_exp + self.n_rol + self.n_fro + self.n_fine
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["n_tot"] = self.n_tot
+        d["curve"] = {
+            "steps": [p.steps for p in self.curve],
+            "mean": [p.mean for p in self.curve],
+            "std": [p.std for p in self.curve],
+            "eval_steps": [p.eval_steps for p in self.curve],
+        }
+        d["pirl_value_losses"] = list(self.pirl_value_losses)
+        return d
+
+    def to_json(self, **kwargs: Any) -> str:
+        return json.dumps(self.to_dict(), default=_json_default, **kwargs)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, (np.integer, np.floating)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, enum.Enum):
+        return value.value
+    raise TypeError(f"cannot serialise {type(value).__name__}")
+
+
+def _check_demonstrations(demos: Trajectories, task: TaskSpec, obs_dim: int, act_dim: int) -> None:
+    if demos.env_id and demos.env_id != task.env_id:
+        raise DataError(f"demonstrations were recorded on {demos.env_id}, not {task.env_id}")
+    if demos.obs_dim != obs_dim or demos.act_dim != act_dim:
+        raise DataError(
+            f"demonstrations have observations of size {demos.obs_dim} and actions of size "
+            f"{demos.act_dim}; {task.env_id} needs {obs_dim} and {act_dim}"
+        )
+
+
+def run_pipeline(
+    config: PipelineConfig,
+    *,
+    cache_dir: str | os.PathLike[str] | None = None,
+    expert: Expert | None = None,
+    demonstrations: Trajectories | None = None,
+    reporter: Reporter | None = None,
+    progress: bool = False,
+    output_dir: str | os.PathLike[str] | None = None,
+) -> PipelineResult:
+    """Run one pipeline end to end: expert, demonstrations, pretraining, PPO fine-tuning.
+
+    ``expert`` or ``demonstrations`` replace the cached, zoo-trained expert; ``reporter`` is
+    called after each evaluation (Optuna pruning). ``progress`` shows progress bars.
+    ``output_dir`` receives the fine-tuned model (``model.zip``), its normalisation
+    (``vecnormalize.pkl``), the demonstrations (``demonstrations.npz``) and ``result.json``.
+    """
+    task, method, ppo = config.task, config.method, config.ppo_config
+    seeds = stage_seeds(config.seed)
+    walls: dict[str, float] = {}
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    assert task.target_return is not None  # checked by PipelineConfig
+    raw_venv = make_vec_env(task.env_id, n_envs=ppo.n_envs, seed=seeds["finetune"])
+    obs_dim = spaces.flatdim(raw_venv.observation_space)
+    act_dim = spaces.flatdim(raw_venv.action_space)
+
+    demos: Trajectories | None = None
+    expert_info: dict[str, Any] | None = None
+    if method.pretrained:
+        if demonstrations is None:
+            t0 = time.perf_counter()
+            if expert is None:
+                expert = get_expert(task, config.expert, cache_dir=cache, progress=progress)
+            walls["expert"] = time.perf_counter() - t0
+            expert_info = expert.info.to_dict()
+            t0 = time.perf_counter()
+            demos = collect_demonstrations(expert, task, config.expert_steps, seed=seeds["demonstrations"])
+            walls["demonstrations"] = time.perf_counter() - t0
+        else:
+            _check_demonstrations(demonstrations, task, obs_dim, act_dim)
+            demos = demonstrations.head(config.n_exp) if config.n_exp is not None else demonstrations
+            expert_info = {"source": demonstrations.source}
+
+    obs_rms = observation_statistics(demos.observations) if (demos is not None and ppo.normalize_obs) else None
+    policy_class, policy_kwargs = policy_spec(
+        ppo,
+        pretrained=method.pretrained,
+        residual=config.uses_residual,
+        log_std=config.bc.log_std,
+        head_arch=config.head_arch,
+    )
+    # Built now for its observation space (VecNormalize bounds it); its statistics are set below.
+    venv = wrap_vec_normalize(raw_venv, ppo, obs_rms=obs_rms, freeze_obs=config.freeze_obs_stats and method.pretrained)
+    policy = build_policy(policy_class, policy_kwargs, venv.observation_space, venv.action_space, seed=seeds["bc"])
+
+    bc_report = critic_report = None
+    n_rol = 0
+    if demos is not None:
+        t0 = time.perf_counter()
+        bc_report = behavioural_cloning(policy, demos, Normalizer(obs_rms=obs_rms), config.bc, seed=seeds["bc"])
+        walls["bc"] = time.perf_counter() - t0
+    if method is Method.ACP:
+        t0 = time.perf_counter()
+        rollouts = rollout_policy(
+            policy,
+            task,
+            Normalizer(obs_rms=obs_rms),
+            config.n_rol,
+            max_episode_steps=config.t_ext,
+            seed=seeds["rollouts"],
+        )
+        walls["rollouts"] = time.perf_counter() - t0
+        n_rol = len(rollouts)
+        ret_rms = None
+        if ppo.normalize_reward:
+            ret_rms = return_statistics(
+                rollouts.rewards, rollouts.episode_ends, rollouts.timesteps, gamma=ppo.gamma, time_limit=task.time_limit
+            )
+            venv.ret_rms = ret_rms.copy()  # type: ignore[attr-defined]
+        normalizer = Normalizer(obs_rms=obs_rms, ret_rms=ret_rms)
+        obs, targets = critic_targets(rollouts, gamma=ppo.gamma, time_limit=task.time_limit, normalizer=normalizer)
+        t0 = time.perf_counter()
+        critic_report = pretrain_critic(policy, obs, targets, normalizer, config.critic, seed=seeds["critic"])
+        walls["critic"] = time.perf_counter() - t0
+
+    ft_cfg = FineTuneConfig(
+        target=float(task.target_return),
+        budget=config.budget,
+        eval=config.eval,
+        pirl=method is Method.PIRL,
+        pirl_threshold=config.pirl_threshold,
+        freeze_backbone=config.uses_residual,
+    )
+    with VectorEvaluator(task.env_id, n_episodes=config.eval.episodes, seed=seeds["evaluation"]) as evaluator:
+        ft, model = fine_tune(
+            policy,
+            policy_kwargs,
+            venv,
+            ppo,
+            ft_cfg,
+            evaluator,
+            seed=seeds["finetune"],
+            reporter=reporter,
+            progress=progress,
+        )
+    walls["finetune"] = ft.wall_seconds - ft.eval_seconds  # training alone
+    walls["evaluation"] = ft.eval_seconds
+    result = PipelineResult(
+        env_id=task.env_id,
+        method=method.value,
+        seed=config.seed,
+        n_exp=len(demos) if demos is not None else 0,
+        n_rol=n_rol,
+        n_fro=ft.n_fro,
+        n_fine=ft.n_fine,
+        reached=ft.reached,
+        target=float(task.target_return),
+        final_return=ft.final_return,
+        pretrained_return=ft.curve[0].mean if method.pretrained else None,
+        eval_steps=ft.eval_steps,
+        curve=ft.curve,
+        wall_seconds=walls,
+        seeds={"run": config.seed, **seeds, "expert": config.expert.seed},
+        config=config.to_dict(),
+        provenance=collect_provenance().to_dict(),
+        expert=expert_info,
+        bc=bc_report,
+        critic=critic_report,
+        t_ext=config.t_ext if method is Method.ACP else None,
+        pirl_value_losses=ft.value_losses if method is Method.PIRL else (),
+    )
+    if output_dir is not None:
+        _save_outputs(Path(output_dir), result, model, venv, demos)
+    venv.close()
+    return result
+
+
+def _save_outputs(directory: Path, result: PipelineResult, model: Any, venv: Any, demos: Trajectories | None) -> None:
+    directory.mkdir(parents=True, exist_ok=True)
+    model.save(directory / "model.zip")
+    if isinstance(venv, VecNormalize):
+        venv.save(str(directory / "vecnormalize.pkl"))
+    if demos is not None:
+        demos.save(directory / "demonstrations.npz")
+    (directory / "result.json").write_text(result.to_json(indent=2))

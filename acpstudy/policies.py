@@ -1,0 +1,169 @@
+"""The actor-critic policies PPO fine-tunes, the residual architecture, and freezing.
+
+Both policies are SB3 ``ActorCriticPolicy`` objects, so pretrained weights drop into SB3's PPO
+through its own seam (``get_distribution``, ``predict_values``, ``evaluate_actions``).
+
+Residual architecture (paper, Sec. Residual Model Architecture): the actor is a backbone MLP
+``s -> z`` and a decision head MLP ``[z, s] -> latent``, followed by SB3's linear ``action_net``
+to the action mean. BC trains all of it; during fine-tuning the backbone stays frozen, so the
+head keeps direct access to the observation through the residual connection.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3.common.policies import ActorCriticPolicy
+from torch import nn
+
+from .config import ACTIVATIONS, PPOConfig
+
+__all__ = [
+    "ResidualActorCriticPolicy",
+    "ResidualMlpExtractor",
+    "actor_parameters",
+    "backbone_parameters",
+    "build_policy",
+    "critic_parameters",
+    "policy_spec",
+    "set_trainable",
+]
+
+
+def _mlp(in_dim: int, widths: Iterable[int], activation: type[nn.Module]) -> tuple[nn.Sequential, int]:
+    layers: list[nn.Module] = []
+    dim = in_dim
+    for width in widths:
+        layers += [nn.Linear(dim, width), activation()]
+        dim = width
+    return nn.Sequential(*layers), dim
+
+
+class ResidualMlpExtractor(nn.Module):
+    """SB3 ``MlpExtractor`` stand-in: residual actor (backbone + head) and a plain MLP critic."""
+
+    def __init__(
+        self,
+        feature_dim: int,
+        *,
+        backbone_arch: Iterable[int],
+        head_arch: Iterable[int],
+        vf_arch: Iterable[int],
+        activation_fn: type[nn.Module],
+    ) -> None:
+        super().__init__()
+        self.backbone, backbone_dim = _mlp(feature_dim, backbone_arch, activation_fn)
+        # The head sees the backbone's latent and, through the residual connection, the observation.
+        self.head, self.latent_dim_pi = _mlp(backbone_dim + feature_dim, head_arch, activation_fn)
+        self.value_net, self.latent_dim_vf = _mlp(feature_dim, vf_arch, activation_fn)
+
+    def forward(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        return self.forward_actor(features), self.forward_critic(features)
+
+    def forward_actor(self, features: th.Tensor) -> th.Tensor:
+        return self.head(th.cat([self.backbone(features), features], dim=-1))
+
+    def forward_critic(self, features: th.Tensor) -> th.Tensor:
+        return self.value_net(features)
+
+
+class ResidualActorCriticPolicy(ActorCriticPolicy):
+    """``ActorCriticPolicy`` whose actor is backbone + residual head (``head_arch`` hidden layers).
+
+    ``net_arch["pi"]`` sizes the backbone and ``net_arch["vf"]`` the critic, as in SB3.
+    """
+
+    def __init__(self, *args: Any, head_arch: Iterable[int] = (64,), **kwargs: Any) -> None:
+        self.head_arch = tuple(int(w) for w in head_arch)
+        super().__init__(*args, **kwargs)
+
+    def _build_mlp_extractor(self) -> None:
+        net_arch = self.net_arch if isinstance(self.net_arch, dict) else {"pi": self.net_arch, "vf": self.net_arch}
+        self.mlp_extractor = ResidualMlpExtractor(  # type: ignore[assignment]
+            self.features_dim,
+            backbone_arch=net_arch.get("pi", []),
+            head_arch=self.head_arch,
+            vf_arch=net_arch.get("vf", []),
+            activation_fn=self.activation_fn,
+        ).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data["head_arch"] = self.head_arch
+        return data
+
+
+def policy_spec(
+    ppo: PPOConfig, *, pretrained: bool, residual: bool, log_std: float, head_arch: tuple[int, ...] | None = None
+) -> tuple[type[ActorCriticPolicy], dict[str, Any]]:
+    """The policy class and ``policy_kwargs`` one method fine-tunes.
+
+    NP keeps the zoo's network exactly. Pretrained methods use ReLU MLPs of the zoo's sizes (the
+    paper: "feedforward networks with ReLU activations ... sized as the zoo's defaults") and
+    start from the BC log-std (``e^-2``); the residual head defaults to one layer as wide as the
+    backbone's last.
+    """
+    kwargs = ppo.policy_kwargs()
+    if not pretrained:
+        return ActorCriticPolicy, kwargs
+    kwargs["activation_fn"] = ACTIVATIONS["relu"]
+    kwargs["log_std_init"] = log_std
+    if not residual:
+        return ActorCriticPolicy, kwargs
+    kwargs["head_arch"] = tuple(head_arch) if head_arch is not None else (ppo.net_pi[-1],)
+    return ResidualActorCriticPolicy, kwargs
+
+
+def build_policy(
+    policy_class: type[ActorCriticPolicy],
+    policy_kwargs: dict[str, Any],
+    observation_space: gym.Space,
+    action_space: gym.Space,
+    *,
+    seed: int,
+) -> ActorCriticPolicy:
+    """A fresh policy on the CPU with weights drawn from ``seed``."""
+    th.manual_seed(seed)
+    return policy_class(observation_space, action_space, lambda _: 0.0, **policy_kwargs).to("cpu")
+
+
+def actor_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
+    """Everything that shapes the action mean: actor MLP (backbone + head) and ``action_net``.
+
+    ``log_std`` is separate (see :func:`set_trainable`); the feature extractor of an
+    ``MlpPolicy`` (``Flatten``) has no parameters.
+    """
+    ex = policy.mlp_extractor
+    if isinstance(ex, ResidualMlpExtractor):
+        nets: list[nn.Module] = [ex.backbone, ex.head]
+    else:
+        nets = [ex.policy_net]
+    return [p for net in [*nets, policy.action_net, policy.pi_features_extractor] for p in net.parameters()]
+
+
+def backbone_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
+    """The residual actor's backbone (empty for a plain MLP actor)."""
+    ex = policy.mlp_extractor
+    return list(ex.backbone.parameters()) if isinstance(ex, ResidualMlpExtractor) else []
+
+
+def critic_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
+    ex = policy.mlp_extractor
+    nets = [ex.value_net, policy.value_net, policy.vf_features_extractor]
+    return [p for net in nets for p in net.parameters()]
+
+
+def set_trainable(params: Iterable[nn.Parameter], trainable: bool) -> None:
+    """Freeze (``False``) or unfreeze parameters.
+
+    A frozen parameter gets no gradient, and torch's Adam skips parameters whose ``grad`` is
+    None, so it stays bit-identical through PPO's updates (clipping by ``max_grad_norm`` ignores
+    it too).
+    """
+    for p in params:
+        p.requires_grad_(trainable)
+        if not trainable:
+            p.grad = None

@@ -1,0 +1,38 @@
+"""Shared fixtures: one thread per process, a session expert cache, a real InvertedPendulum expert."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+from acpstudy.data import Trajectories
+from acpstudy.experts import Expert, ExpertConfig, collect_demonstrations, get_expert
+from acpstudy.tasks import TaskSpec, get_task
+
+torch.set_num_threads(1)
+os.environ.setdefault("ACPSTUDY_TORCH_THREADS", "1")
+
+
+@pytest.fixture(scope="session")
+def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Expert cache of the session (experts are real and trained once per session)."""
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(scope="session")
+def ip_task() -> TaskSpec:
+    return get_task("InvertedPendulum-v5")
+
+
+@pytest.fixture(scope="session")
+def ip_expert(ip_task: TaskSpec, cache_dir: Path) -> Expert:
+    """The zoo-trained PPO expert of InvertedPendulum-v5 (about 10 s to train here)."""
+    return get_expert(ip_task, ExpertConfig(seed=0), cache_dir=cache_dir)
+
+
+@pytest.fixture(scope="session")
+def ip_demos(ip_expert: Expert, ip_task: TaskSpec) -> Trajectories:
+    return collect_demonstrations(ip_expert, ip_task, 1000, seed=0)

@@ -1,0 +1,96 @@
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from acpstudy.envs import make_env
+from acpstudy.errors import ConfigError, ExpertError
+from acpstudy.experts import Expert, collect_demonstrations, expert_target, load_expert
+from acpstudy.tasks import TaskSpec, get_task
+
+
+def test_the_expert_stops_at_c_times_the_target(ip_expert: Expert, ip_task: TaskSpec) -> None:
+    info = ip_expert.info
+    assert info.algo == "ppo" and info.reached
+    assert info.target_return == pytest.approx(0.65 * 950)
+    assert info.achieved_return >= info.target_return
+    assert 0 < info.training_steps < 1_000_000
+    assert info.hyperparams == "rl_zoo3 hyperparams/ppo.yml:InvertedPendulum-v2"
+    assert info.versions["stable-baselines3"]
+    assert ip_expert.model_path is not None
+    meta = json.loads((ip_expert.model_path.parent / "meta.json").read_text())
+    assert meta["cache_key"] == info.cache_key and meta["env_id"] == "InvertedPendulum-v5"
+
+
+def test_expert_target_below_zero_is_normalised_by_a_random_policy() -> None:
+    reacher = get_task("Reacher-v5")  # G_tar = -3.75
+    assert expert_target(reacher, 0.65, random_baseline=lambda: -43.75) == pytest.approx(-43.75 + 0.65 * 40.0)
+    with pytest.raises(ConfigError, match="random actions already reach"):
+        expert_target(reacher, 0.65, random_baseline=lambda: 0.0)
+
+
+def test_demonstrations_are_exactly_n_exp_steps(ip_expert: Expert, ip_task: TaskSpec) -> None:
+    demos = collect_demonstrations(ip_expert, ip_task, 1234, seed=5)
+    assert len(demos) == 1234 and demos.env_id == ip_task.env_id
+    assert demos.truncated[-1]  # the budget cut the last episode
+    first, _ = make_env(ip_task.env_id).reset(seed=5)
+    np.testing.assert_allclose(demos.observations[0], first, rtol=1e-6)  # raw observations
+    # deterministic expert: the same seed gives the same demonstrations
+    again = collect_demonstrations(ip_expert, ip_task, 1234, seed=5)
+    np.testing.assert_array_equal(again.actions, demos.actions)
+
+
+def test_an_expert_of_another_task_is_rejected(ip_expert: Expert, tmp_path: Path) -> None:
+    idp = get_task("InvertedDoublePendulum-v5")
+    with pytest.raises(ExpertError, match="trained on InvertedPendulum-v5, not InvertedDoublePendulum-v5"):
+        load_expert(ip_expert.model_path, idp)  # type: ignore[arg-type]
+    # without our metadata, the spaces give it away
+    ip_expert.model.save(tmp_path / "bare.zip")
+    with pytest.raises(ExpertError, match="observation space is \\(4,\\), the task's is \\(9,\\)"):
+        load_expert(tmp_path / "bare.zip", idp)
+
+
+def test_a_users_own_model_file_is_an_expert(ip_expert: Expert, ip_task: TaskSpec, tmp_path: Path) -> None:
+    ip_expert.model.save(tmp_path / "mine.zip")
+    mine = load_expert(tmp_path / "mine.zip", ip_task)
+    assert mine.info.source == f"file:{tmp_path / 'mine.zip'}" and mine.info.algo == "ppo"
+    obs = np.zeros((3, 4), np.float32)
+    assert mine.act(obs).shape == (3, 1)
+
+
+def test_unreadable_expert_files(ip_task: TaskSpec, tmp_path: Path) -> None:
+    with pytest.raises(ExpertError, match="does not exist"):
+        load_expert(tmp_path / "none.zip", ip_task)
+    (tmp_path / "junk.zip").write_text("junk")
+    with pytest.raises(ExpertError, match="cannot read expert file"):
+        load_expert(tmp_path / "junk.zip", ip_task)
+
+
+@pytest.mark.slow
+def test_concurrent_workers_build_an_expert_once(tmp_path: Path) -> None:
+    script = textwrap.dedent(f"""
+        import logging, sys, torch
+        torch.set_num_threads(1)
+        logging.basicConfig(level=logging.INFO, stream=sys.stdout, format="%(message)s")
+        from acpstudy.experts import ExpertConfig, get_expert
+        from acpstudy.tasks import get_task
+        e = get_expert(get_task("InvertedPendulum-v5"), ExpertConfig(seed=7, budget=1500),
+                       cache_dir={str(tmp_path)!r})
+        print("KEY", e.info.cache_key, e.info.training_steps)
+    """)
+    procs = [
+        subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for _ in range(3)
+    ]
+    outs = [p.communicate(timeout=300)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    assert sum(out.count("training expert") for out in outs) == 1, outs
+    keys = {line for out in outs for line in out.splitlines() if line.startswith("KEY")}
+    assert len(keys) == 1, keys
+    assert len(list((tmp_path / "experts" / "InvertedPendulum-v5").glob("ppo-*/model.zip"))) == 1

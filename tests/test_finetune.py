@@ -1,0 +1,121 @@
+"""Fine-tuning with SB3 PPO: the stop rule, the step counts, PIRL's freeze, the frozen backbone."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch as th
+
+from acpstudy.config import BCConfig, EvalConfig, replace
+from acpstudy.data import Trajectories
+from acpstudy.envs import make_vec_env
+from acpstudy.evaluation import VectorEvaluator
+from acpstudy.finetune import FineTuneConfig, FineTunePPO, fine_tune
+from acpstudy.normalization import Normalizer, observation_statistics, wrap_vec_normalize
+from acpstudy.policies import actor_parameters, backbone_parameters, build_policy, critic_parameters, policy_spec
+from acpstudy.pretraining import behavioural_cloning
+from acpstudy.tasks import TaskSpec
+
+
+def _setup(task: TaskSpec, demos: Trajectories, *, residual: bool, pretrain: bool = True):
+    ppo = task.ppo
+    obs_rms = observation_statistics(demos.observations)
+    venv = wrap_vec_normalize(make_vec_env(task.env_id, n_envs=1, seed=3), ppo, obs_rms=obs_rms, freeze_obs=True)
+    cls, kwargs = policy_spec(ppo, pretrained=True, residual=residual, log_std=-2.0)
+    policy = build_policy(cls, kwargs, venv.observation_space, venv.action_space, seed=0)
+    if pretrain:
+        behavioural_cloning(policy, demos, Normalizer(obs_rms=obs_rms), BCConfig(epochs=20), seed=0)
+    return policy, kwargs, venv, ppo
+
+
+def _snapshot(params) -> list[th.Tensor]:
+    return [p.detach().clone() for p in params]
+
+
+def _run(task, policy, kwargs, venv, ppo, cfg, episodes=5):
+    with VectorEvaluator(task.env_id, n_episodes=episodes, seed=0) as ev:
+        return fine_tune(policy, kwargs, venv, ppo, cfg, ev, seed=0)
+
+
+def test_backbone_stays_bit_identical_while_the_head_learns(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
+    policy, kwargs, venv, ppo = _setup(ip_task, ip_demos, residual=True)
+    cfg = FineTuneConfig(target=1e9, budget=640, eval=EvalConfig(every=10_000, episodes=5), freeze_backbone=True)
+    result, model = _run(ip_task, policy, kwargs, venv, ppo, cfg)
+    assert result.updates == 20
+    before_backbone = _snapshot(backbone_parameters(policy))
+    after_backbone = backbone_parameters(model.policy)
+    assert before_backbone and all(th.equal(a, b) for a, b in zip(before_backbone, after_backbone))
+    head = model.policy.mlp_extractor.head
+    start_head = policy.mlp_extractor.head
+    assert any(not th.equal(a, b) for a, b in zip(start_head.parameters(), head.parameters()))
+    assert any(not th.equal(a, b) for a, b in zip(critic_parameters(policy), critic_parameters(model.policy)))
+
+
+def test_without_freezing_the_backbone_learns_too(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
+    policy, kwargs, venv, ppo = _setup(ip_task, ip_demos, residual=True)
+    cfg = FineTuneConfig(target=1e9, budget=320, eval=EvalConfig(every=10_000, episodes=5), freeze_backbone=False)
+    _, model = _run(ip_task, policy, kwargs, venv, ppo, cfg)
+    assert any(not th.equal(a, b) for a, b in zip(backbone_parameters(policy), backbone_parameters(model.policy)))
+
+
+def test_pirl_keeps_the_actor_frozen_until_the_value_loss_converges(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
+    policy, kwargs, venv, ppo = _setup(ip_task, ip_demos, residual=False)
+    never = FineTuneConfig(
+        target=1e9, budget=320, eval=EvalConfig(every=64, episodes=5), pirl=True, pirl_threshold=1e-12
+    )
+    result, model = _run(ip_task, policy, kwargs, venv, ppo, never)
+    assert all(th.equal(a, b) for a, b in zip(actor_parameters(policy), actor_parameters(model.policy)))
+    assert th.equal(policy.log_std, model.policy.log_std)
+    assert result.n_fro == 320 and result.n_fine == 0 and not result.reached
+    # no evaluations while the actor cannot change: step 0 and the final one at the budget
+    assert [p.steps for p in result.curve] == [0, 320]
+
+    policy, kwargs, venv, ppo = _setup(ip_task, ip_demos, residual=False)
+    soon = replace(never, pirl_threshold=10.0)  # any change under 1000% counts as converged
+    result, model = _run(ip_task, policy, kwargs, venv, ppo, soon)
+    rollout = ppo.rollout_size
+    assert result.n_fro == 2 * rollout  # the second update is the first with a previous loss to compare
+    assert result.n_fro + result.n_fine == 320
+    assert any(not th.equal(a, b) for a, b in zip(actor_parameters(policy), actor_parameters(model.policy)))
+
+
+def test_reaching_the_target_stops_before_another_rollout(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
+    policy, kwargs, venv, ppo = _setup(ip_task, ip_demos, residual=False, pretrain=False)
+    with VectorEvaluator(ip_task.env_id, n_episodes=5, seed=0) as ev:
+        first = ev.evaluate(lambda obs: np.zeros((len(obs), 1), np.float32))
+    # a target a random policy already reaches after some training; a tight eval grid
+    target = first.mean + 1.0
+    cfg = FineTuneConfig(target=target, budget=20_000, eval=EvalConfig(every=96, episodes=5))
+    result, model = _run(ip_task, policy, kwargs, venv, ppo, cfg)
+    assert result.reached
+    assert result.curve[-1].mean >= target and all(p.mean < target for p in result.curve[:-1])
+    # n_fine is the step count at the reaching evaluation, and PPO took no step beyond it
+    assert result.n_fine == result.curve[-1].steps == model.num_timesteps
+
+
+def test_already_reached_at_step_zero_costs_no_fine_tuning(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
+    policy, kwargs, venv, ppo = _setup(ip_task, ip_demos, residual=False)
+    cfg = FineTuneConfig(target=-1.0, budget=1000, eval=EvalConfig(every=100, episodes=5))
+    result, model = _run(ip_task, policy, kwargs, venv, ppo, cfg)
+    assert result.reached and result.n_fine == 0 and model.num_timesteps == 0
+    assert [p.steps for p in result.curve] == [0]
+
+
+def test_budget_exhausted_counts_every_training_step(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
+    policy, kwargs, venv, ppo = _setup(ip_task, ip_demos, residual=False)
+    cfg = FineTuneConfig(target=1e9, budget=500, eval=EvalConfig(every=256, episodes=5))
+    result, model = _run(ip_task, policy, kwargs, venv, ppo, cfg)
+    assert not result.reached
+    # PPO collects whole rollouts of 32 steps: 16 of them pass the budget of 500
+    assert result.n_fine == model.num_timesteps == 512
+    assert [p.steps for p in result.curve] == [0, 256, 512]
+    # evaluation steps are the episodes' lengths, counted apart from training
+    assert result.eval_steps == sum(p.eval_steps for p in result.curve)
+    assert all(5 <= p.eval_steps <= 5 * ip_task.time_limit for p in result.curve)
+
+
+def test_fine_tune_ppo_is_stable_baselines3_ppo() -> None:
+    from stable_baselines3 import PPO
+
+    assert issubclass(FineTunePPO, PPO)
+    own = {name for name in vars(FineTunePPO) if callable(vars(FineTunePPO)[name]) and not name.startswith("__")}
+    assert own == {"collect_rollouts", "train"}

@@ -1,0 +1,113 @@
+"""The four pipelines end to end on InvertedPendulum-v5, with tiny budgets, and the pitfalls."""
+
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stable_baselines3.common.policies import ActorCriticPolicy
+from torch import nn
+
+from acpstudy.config import EvalConfig
+from acpstudy.data import Trajectories
+from acpstudy.errors import ConfigError, DataError, TaskError
+from acpstudy.experts import Expert, ExpertConfig, collect_demonstrations
+from acpstudy.pipelines import Method, PipelineConfig, run_pipeline
+from acpstudy.policies import ResidualActorCriticPolicy, policy_spec
+from acpstudy.seeding import stage_seed, stage_seeds
+from acpstudy.tasks import TaskSpec, get_task
+
+TINY = dict(budget=96, n_exp=300, n_rol=200, eval=EvalConfig(every=64, episodes=3))
+
+
+@pytest.mark.parametrize("method", ["np", "ap", "pirl", "acp"])
+def test_step_accounting(method: str, ip_task: TaskSpec, ip_expert: Expert, cache_dir: Path) -> None:
+    config = PipelineConfig(task=ip_task, method=method, seed=1, **TINY)
+    r = run_pipeline(config, cache_dir=cache_dir, expert=ip_expert)
+    assert r.n_tot == r.n_exp + r.n_rol + r.n_fro + r.n_fine
+    assert r.n_exp == (300 if method != "np" else 0)
+    assert (r.n_rol >= 200) if method == "acp" else (r.n_rol == 0)
+    assert r.n_fro + r.n_fine <= 96 or not r.reached
+    assert (r.n_fro == 0) if method != "pirl" else True
+    assert r.eval_steps == sum(p.eval_steps for p in r.curve) > 0
+    d = json.loads(r.to_json())
+    assert d["n_tot"] == r.n_tot and d["method"] == method and d["config"]["method"] == method
+    assert d["provenance"]["versions"]["stable-baselines3"] and d["provenance"]["git_revision"]
+    assert set(d["seeds"]) >= {"run", "demonstrations", "bc", "rollouts", "critic", "finetune", "evaluation", "expert"}
+
+
+def test_acp_fine_tunes_from_the_pretraining_statistics(
+    ip_task: TaskSpec, ip_expert: Expert, cache_dir: Path, tmp_path: Path
+) -> None:
+    # A target no policy reaches and one PPO rollout: the saved VecNormalize shows what fine-tuning used.
+    config = PipelineConfig(
+        task=ip_task.with_overrides(target_return=1e9), method="acp", seed=2, **{**TINY, "budget": 32}
+    )
+    r = run_pipeline(config, cache_dir=cache_dir, expert=ip_expert, output_dir=tmp_path)
+    with (tmp_path / "vecnormalize.pkl").open("rb") as fh:
+        vn = pickle.load(fh)
+    demos = collect_demonstrations(ip_expert, ip_task, 300, seed=stage_seed(2, "demonstrations"))
+    # pitfall 1: observation statistics are the demonstrations' and stayed frozen through PPO
+    np.testing.assert_allclose(vn.obs_rms.mean, demos.observations.mean(axis=0), rtol=1e-6, atol=1e-9)
+    # (SB3's RunningMeanStd starts from a prior of weight 1e-4 with variance 1: 1e-4/300 off at most)
+    np.testing.assert_allclose(vn.obs_rms.var, demos.observations.var(axis=0), rtol=1e-5, atol=1e-6)
+    # pitfall 2: the return statistic started from the rollouts' (steps t < T) and then saw PPO's 32
+    kept = r.n_rol  # every rollout step of InvertedPendulum here is at t < T (episodes end early)
+    assert vn.ret_rms.count == pytest.approx(1e-4 + kept + 32)
+    # pitfall 4 (gamma): VecNormalize uses PPO's gamma from the zoo, not SB3's default 0.99
+    assert vn.gamma == 0.999 == ip_task.gamma
+    assert (tmp_path / "model.zip").is_file() and (tmp_path / "demonstrations.npz").is_file()
+    assert json.loads((tmp_path / "result.json").read_text())["n_tot"] == r.n_tot
+
+
+def test_np_keeps_the_zoo_network_and_pretraining_uses_relu(ip_task: TaskSpec) -> None:
+    cls, kw = policy_spec(ip_task.ppo, pretrained=False, residual=True, log_std=-2.0)
+    assert cls is ActorCriticPolicy and kw["activation_fn"] is nn.Tanh and kw["log_std_init"] == 0.0
+    cls, kw = policy_spec(ip_task.ppo, pretrained=True, residual=True, log_std=-2.0)
+    assert cls is ResidualActorCriticPolicy and kw["activation_fn"] is nn.ReLU and kw["log_std_init"] == -2.0
+    assert kw["head_arch"] == (64,)
+    cls, _ = policy_spec(ip_task.ppo, pretrained=True, residual=False, log_std=-2.0)
+    assert cls is ActorCriticPolicy
+
+
+def test_experts_have_their_own_seeds() -> None:
+    # pitfall 5: an expert and an NP run of the same seed must not share a random stream
+    assert stage_seed(0, "expert") != stage_seed(0, "finetune")
+    assert len(set(stage_seeds(0).values())) == len(stage_seeds(0))
+    assert stage_seeds(0) != stage_seeds(1)
+
+
+def test_user_demonstrations_replace_the_expert(ip_task: TaskSpec, ip_demos: Trajectories, cache_dir: Path) -> None:
+    config = PipelineConfig(task=ip_task, method="ap", seed=0, **{**TINY, "n_exp": 500})
+    r = run_pipeline(config, cache_dir=cache_dir, demonstrations=ip_demos)
+    assert r.n_exp == 500 and r.expert == {"source": ip_demos.source}
+
+    other = get_task("InvertedDoublePendulum-v5")
+    with pytest.raises(DataError, match="recorded on InvertedPendulum-v5"):
+        run_pipeline(PipelineConfig(task=other, method="ap", **TINY), cache_dir=cache_dir, demonstrations=ip_demos)
+
+
+def test_config_validation() -> None:
+    task = get_task("InvertedPendulum-v5")
+    with pytest.raises(ConfigError, match="n_rol"):
+        PipelineConfig(task=task, method="acp", n_rol=0)
+    with pytest.raises(ConfigError, match="tau must lie in"):
+        PipelineConfig(task=task, method="acp", tau=2000.0)
+    # tau only matters with the extended step limit
+    PipelineConfig(task=task, method="acp", tau=2000.0, extended_step_limit=False)
+    with pytest.raises(ConfigError, match="method"):
+        PipelineConfig(task=task, method="bc")
+    with pytest.raises(TaskError, match="no default target"):
+        PipelineConfig(task=get_task("HumanoidStandup-v5"), method="np")
+    assert PipelineConfig(task=task, method=Method.ACP).t_ext == 3302
+    assert PipelineConfig(task=task, method=Method.ACP, extended_step_limit=False).t_ext == 1000
+
+
+def test_expert_config_is_part_of_the_result(ip_task: TaskSpec, ip_expert: Expert, cache_dir: Path) -> None:
+    config = PipelineConfig(task=ip_task, method="ap", expert=ExpertConfig(seed=0), **TINY)
+    r = run_pipeline(config, cache_dir=cache_dir)  # the cached expert of the session
+    assert r.expert is not None and r.expert["cache_key"] == ip_expert.info.cache_key
+    assert r.expert["achieved_return"] >= r.expert["target_return"]

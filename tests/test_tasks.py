@@ -1,0 +1,70 @@
+from __future__ import annotations
+
+import pytest
+
+from acpstudy.errors import TaskError
+from acpstudy.tasks import PAPER_TASKS, get_task, paper_table, registry
+
+
+def test_the_registry_holds_the_papers_15_tasks() -> None:
+    assert len(PAPER_TASKS) == 15 and set(registry()) == set(PAPER_TASKS)
+    fetch = [t for t in registry().values() if t.goal_conditioned]
+    assert sorted(t.name for t in fetch) == ["FetchPickAndPlace", "FetchPush", "FetchReach", "FetchSlide"]
+    assert all(t.env_id.endswith("-v4") for t in fetch)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "target", "source"),
+    [
+        ("Hopper-v5", 2410.435, "rl_zoo3 benchmark: ppo on Hopper-v3"),  # the zoo lists PPO
+        ("Humanoid-v5", 7239.320, "rl_zoo3 benchmark: tqc on Humanoid-v3"),  # no PPO: the expert's algorithm
+        ("FetchReach-v4", -1.659, "rl_zoo3 benchmark: tqc on FetchReach-v1"),
+        ("InvertedPendulum-v5", 950.0, "gymnasium reward_threshold of InvertedPendulum-v5"),  # no zoo score
+        ("Reacher-v5", -3.75, "gymnasium reward_threshold of Reacher-v5"),
+        ("HumanoidStandup-v5", None, "none"),  # neither: the user must give one
+    ],
+)
+def test_target_return_rule(env_id: str, target: float | None, source: str) -> None:
+    task = get_task(env_id)
+    assert task.target_return == target and task.target_source == source
+
+
+@pytest.mark.parametrize(
+    ("env_id", "algo"),
+    [
+        ("Hopper-v5", "tqc"),
+        ("Walker2d-v5", "td3"),
+        ("Ant-v5", "td3"),
+        ("Swimmer-v5", "td3"),
+        ("InvertedPendulum-v5", "ppo"),
+        ("Reacher-v5", "ppo"),
+        ("Pusher-v5", "sac"),
+        ("FetchPush-v4", "tqc"),
+    ],
+)
+def test_expert_algorithm_is_the_zoos_best(env_id: str, algo: str) -> None:
+    assert get_task(env_id).expert_algo == algo
+
+
+def test_task_parameters_come_from_the_zoo_and_the_paper() -> None:
+    ip, idp = get_task("InvertedPendulum-v5"), get_task("InvertedDoublePendulum-v5")
+    assert (ip.time_limit, ip.gamma, ip.r_max, ip.n_exp) == (1000, 0.999, 1.0, 100)
+    assert (idp.gamma, idp.n_exp) == (0.98, 10_400)
+    assert get_task("Reacher-v5").time_limit == 50 and get_task("Reacher-v5").gamma == 0.9
+    assert ip.ppo.n_steps == 32 and ip.ppo.normalize_obs and ip.ppo.normalize_reward
+    assert paper_table()["InvertedPendulum"]["acp_tot"] == pytest.approx(3100.0)
+
+
+def test_user_overrides_and_other_gymnasium_tasks() -> None:
+    assert get_task("Hopper-v5", target_return=3000.0).target_source == "user"
+    pendulum = get_task("Pendulum-v1", target_return=-200.0, r_max=16.3)
+    assert pendulum.time_limit == 200 and pendulum.target_return == -200.0 and pendulum.r_max == 16.3
+    with pytest.raises(TaskError, match="give its target return"):
+        get_task("Pendulum-v1")
+    with pytest.raises(TaskError, match="Discrete action space"):
+        get_task("CartPole-v1", target_return=400.0)
+
+
+def test_unknown_task_suggests_close_names() -> None:
+    with pytest.raises(TaskError, match=r"unknown task 'Hoper-v5'; did you mean Hopper-v5"):
+        get_task("Hoper-v5")
