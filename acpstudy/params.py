@@ -17,7 +17,7 @@ from .config import BCConfig, CriticConfig, EvalConfig, PPOConfig
 from .errors import ConfigError
 from .experts import ExpertConfig
 
-__all__ = ["PARAMETERS", "Parameter", "apply_params", "parse_assignment"]
+__all__ = ["PARAMETERS", "Parameter", "apply_params", "convert", "lookup", "make_config", "parse_assignment"]
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ PARAMETERS: dict[str, Parameter] = {
 }
 
 
-def _convert(param: Parameter, value: Any) -> Any:
+def convert(param: Parameter, value: Any) -> Any:
     if value is None:
         return None
     if param.kind is bool:
@@ -109,7 +109,7 @@ def _convert(param: Parameter, value: Any) -> Any:
     return str(value)
 
 
-def _lookup(name: str) -> Parameter:
+def lookup(name: str) -> Parameter:
     if name not in PARAMETERS:
         close = difflib.get_close_matches(name, list(PARAMETERS), n=3)
         hint = f"; did you mean {', '.join(close)}?" if close else ""
@@ -123,7 +123,7 @@ def parse_assignment(text: str) -> tuple[str, Any]:
         raise ConfigError(f"expected name=value, got {text!r}")
     name, raw = text.split("=", 1)
     name = name.strip()
-    return name, _convert(_lookup(name), raw.strip())
+    return name, convert(lookup(name), raw.strip())
 
 
 def apply_params(config: Any, params: Mapping[str, Any]) -> Any:
@@ -134,8 +134,8 @@ def apply_params(config: Any, params: Mapping[str, Any]) -> Any:
     top: dict[str, Any] = {}
     sections: dict[str, dict[str, Any]] = {}
     for name, value in params.items():
-        param = _lookup(name)
-        value = _convert(param, value)
+        param = lookup(name)
+        value = convert(param, value)
         if "." in name:
             section, field = name.split(".", 1)
             sections.setdefault(section, {})[field] = value
@@ -148,3 +148,17 @@ def apply_params(config: Any, params: Mapping[str, Any]) -> Any:
         except TypeError as exc:  # pragma: no cover - names come from the dataclass fields
             raise ConfigError(str(exc)) from None
     return dataclasses.replace(config, **top)
+
+
+def make_config(task: Any, method: Any, *, seed: int = 0, params: Mapping[str, Any] | None = None) -> Any:
+    """A ``PipelineConfig`` of ``task`` and ``method`` with the named parameters applied at once.
+
+    Validation runs on the final values only (τ is checked against the gamma being set, not the
+    task's default gamma).
+    """
+    from .pipelines import PipelineConfig
+
+    params = dict(params or {})
+    base = PipelineConfig(task=task, method=method, seed=seed, extended_step_limit=False)
+    params.setdefault("extended_step_limit", True)
+    return apply_params(base, params)

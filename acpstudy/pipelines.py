@@ -71,7 +71,7 @@ class PipelineConfig:
     method: Method
     seed: int = 0
     n_exp: int | None = None  #: expert demonstration steps (None: the task's, Table I)
-    n_rol: int = 1000  #: ACP rollout steps (whole episodes: the result may hold a few more)
+    n_rol: int = 1000  #: ACP rollout steps (whole episodes: the result may hold a few more); 0: no critic pretraining
     budget: int = 1_000_000  #: fine-tuning steps at most (n_fro + n_fine)
     tau: float | None = None  #: extended step limit tolerance (None: the task's default)
     extended_step_limit: bool = True  #: ACP ablation switch
@@ -94,7 +94,7 @@ class PipelineConfig:
         check_positive_int("seed", self.seed, minimum=0)
         if self.n_exp is not None:
             check_positive_int("n_exp", self.n_exp)
-        check_positive_int("n_rol", self.n_rol)
+        check_positive_int("n_rol", self.n_rol, minimum=0)
         check_positive_int("budget", self.budget)
         check_fraction("pirl_threshold", self.pirl_threshold, high=10.0)
         if self.task.target_return is None:
@@ -287,7 +287,7 @@ def run_pipeline(
         t0 = time.perf_counter()
         bc_report = behavioural_cloning(policy, demos, Normalizer(obs_rms=obs_rms), config.bc, seed=seeds["bc"])
         walls["bc"] = time.perf_counter() - t0
-    if method is Method.ACP:
+    if method is Method.ACP and config.n_rol > 0:
         t0 = time.perf_counter()
         rollouts = rollout_policy(
             policy,
@@ -365,7 +365,8 @@ def run_pipeline(
 
 def _save_outputs(directory: Path, result: PipelineResult, model: Any, venv: Any, demos: Trajectories | None) -> None:
     directory.mkdir(parents=True, exist_ok=True)
-    model.save(directory / "model.zip")
+    # The fine-tuning hook holds the evaluator and the reporter: not part of the model.
+    model.save(directory / "model.zip", exclude=["after_update", "stop_requested"])
     if isinstance(venv, VecNormalize):
         venv.save(str(directory / "vecnormalize.pkl"))
     if demos is not None:

@@ -93,7 +93,7 @@ def test_user_demonstrations_replace_the_expert(ip_task: TaskSpec, ip_demos: Tra
 def test_config_validation() -> None:
     task = get_task("InvertedPendulum-v5")
     with pytest.raises(ConfigError, match="n_rol"):
-        PipelineConfig(task=task, method="acp", n_rol=0)
+        PipelineConfig(task=task, method="acp", n_rol=-1)
     with pytest.raises(ConfigError, match="tau must lie in"):
         PipelineConfig(task=task, method="acp", tau=2000.0)
     # tau only matters with the extended step limit

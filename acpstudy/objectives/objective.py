@@ -1,0 +1,206 @@
+"""The Optuna objective: one full pipeline per seed, the mean n_tot as the value.
+
+Value rule (also in the README): the objective is the mean over the study's seeds (3 by
+default, as in the paper) of each seed's ``n_tot``. A seed that does not reach ``G_tar`` within
+the budget counts as ``n_exp + n_rol + budget`` — the budget plus what it spent before — and the
+trial records ``reached = false``.
+
+Pruning: after every evaluation the objective reports the return shortfall ``G_tar - mean
+return`` (lower is better, like the objective) at step ``seed_index * (budget + 1) + training
+steps``, so that each seed of a trial is compared with the same seed of other trials. Optuna's
+pruners then cut hopeless trials; a pruned trial keeps the per-seed results it has.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import optuna
+
+from ..data import Trajectories
+from ..experts import Expert
+from ..params import make_config
+from ..pipelines import Method, PipelineConfig, PipelineResult, run_pipeline
+from ..provenance import collect_provenance
+from ..tasks import TaskSpec
+from .spaces import SearchSpace
+
+__all__ = ["METHOD_VARIANTS", "Objective", "penalised_n_tot", "trial_step"]
+
+log = logging.getLogger(__name__)
+
+#: Objective name -> (pipeline method, pipeline switches): the four methods and ACP's ablations.
+METHOD_VARIANTS: dict[str, tuple[Method, dict[str, Any]]] = {
+    "np": (Method.NP, {}),
+    "ap": (Method.AP, {}),
+    "pirl": (Method.PIRL, {}),
+    "acp": (Method.ACP, {}),
+    "acp-no-ext": (Method.ACP, {"extended_step_limit": False}),
+    "acp-no-res": (Method.ACP, {"residual": False}),
+}
+
+VALUE_RULE = "mean over seeds of n_tot; a seed that misses G_tar counts as n_exp + n_rol + budget"
+
+
+def penalised_n_tot(result: PipelineResult, budget: int) -> int:
+    """``n_tot`` of a seed that reached ``G_tar``, else ``n_exp + n_rol + budget``."""
+    return result.n_tot if result.reached else result.n_exp + result.n_rol + budget
+
+
+def trial_step(seed_index: int, steps: int, budget: int) -> int:
+    """The step a report of seed ``seed_index`` after ``steps`` training steps is filed under."""
+    return seed_index * (budget + 1) + steps
+
+
+def resolve_tau(params: dict[str, Any], task: TaskSpec, space: SearchSpace) -> dict[str, Any]:
+    """A sampled ``tau`` fraction becomes the absolute τ = fraction · r_max / (1 - gamma)."""
+    dim = next((d for d in space.dimensions if d.name == "tau"), None)
+    if dim is None or dim.kind != "tau_fraction" or "tau" not in params or task.r_max is None:
+        return params
+    gamma = float(params.get("ppo.gamma", task.gamma))
+    fraction = float(params["tau"])
+    return {**params, "tau": fraction * task.r_max / (1.0 - gamma), "tau_fraction": fraction}
+
+
+def _seed_record(r: PipelineResult, budget: int) -> dict[str, Any]:
+    return {
+        "seed": r.seed,
+        "n_exp": r.n_exp,
+        "n_rol": r.n_rol,
+        "n_fro": r.n_fro,
+        "n_fine": r.n_fine,
+        "n_tot": r.n_tot,
+        "value": penalised_n_tot(r, budget),
+        "reached": r.reached,
+        "final_return": r.final_return,
+        "pretrained_return": r.pretrained_return,
+        "eval_steps": r.eval_steps,
+        "t_ext": r.t_ext,
+        "wall_seconds": {k: round(v, 3) for k, v in r.wall_seconds.items()},
+    }
+
+
+@dataclass
+class Objective:
+    """Callable Optuna objective for one study (task, method variant, seeds, space).
+
+    ``expert`` is the study's expert (shared by all trials); ``upload`` stores a file as an
+    artifact of the trial and returns its id (None: no artifacts).
+    """
+
+    task: TaskSpec
+    method: str
+    seeds: tuple[int, ...]
+    budget: int
+    space: SearchSpace
+    cache_dir: Path
+    expert: Expert | None = None
+    demonstrations: Trajectories | None = None
+    upload: Callable[[optuna.Trial, Path], str] | None = None
+    progress: bool = False
+    worker: str = ""  #: recorded on each trial: which worker ran it (host:pid:index)
+
+    def config_for(self, params: dict[str, Any], seed: int) -> PipelineConfig:
+        method, switches = METHOD_VARIANTS[self.method]
+        named = {k: v for k, v in params.items() if k != "tau_fraction"}
+        return make_config(self.task, method, seed=seed, params={"budget": self.budget, **named, **switches})
+
+    def __call__(self, trial: optuna.Trial) -> float:
+        params = resolve_tau(self.space.sample(trial), self.task, self.space)
+        trial.set_user_attr("params", params)
+        trial.set_user_attr("seeds", list(self.seeds))
+        trial.set_user_attr("provenance", collect_provenance().to_dict())
+        if self.worker:
+            trial.set_user_attr("worker", self.worker)
+        per_seed: list[dict[str, Any]] = []
+        curves: list[dict[str, Any]] = []
+        start = time.perf_counter()
+        self._record(trial, per_seed, curves, start)  # a retried trial starts from a clean slate
+        try:
+            config = self.config_for(params, self.seeds[0])
+            trial.set_user_attr("config", {k: v for k, v in config.to_dict().items() if k != "seed"})
+            for i, seed in enumerate(self.seeds):
+                result = self._run_seed(trial, replace(config, seed=seed), i)
+                per_seed.append(_seed_record(result, self.budget))
+                curves.append(
+                    {
+                        "seed": seed,
+                        "steps": [p.steps for p in result.curve],
+                        "mean": [round(p.mean, 4) for p in result.curve],
+                        "std": [round(p.std, 4) for p in result.curve],
+                    }
+                )
+                self._record(trial, per_seed, curves, start)
+        except optuna.TrialPruned:
+            self._record(trial, per_seed, curves, start)
+            raise
+        except Exception as exc:
+            trial.set_user_attr("failure", f"{type(exc).__name__}: {exc}")
+            raise
+        except KeyboardInterrupt:
+            trial.set_user_attr("failure", "interrupted (SIGINT/SIGTERM): the worker stopped")
+            raise
+        return statistics.fmean(s["value"] for s in per_seed)
+
+    def _run_seed(self, trial: optuna.Trial, config: PipelineConfig, index: int) -> PipelineResult:
+        target = config.task.target_return
+        assert target is not None  # PipelineConfig checks it
+
+        def report(steps: int, mean_return: float) -> None:
+            step = trial_step(index, steps, self.budget)
+            trial.report(target - mean_return, step)
+            if trial.should_prune():
+                raise optuna.TrialPruned(f"pruned at seed {config.seed}, {steps} steps, return {mean_return:.4g}")
+
+        with tempfile.TemporaryDirectory(prefix="acpstudy-trial-") as tmp:
+            out = Path(tmp)
+            result = run_pipeline(
+                config,
+                cache_dir=self.cache_dir,
+                expert=self.expert,
+                demonstrations=self.demonstrations,
+                reporter=report,
+                progress=self.progress,
+                output_dir=out if self.upload is not None else None,
+            )
+            if self.upload is not None:
+                self._upload_outputs(trial, out, config.seed)
+        return result
+
+    def _upload_outputs(self, trial: optuna.Trial, out: Path, seed: int) -> None:
+        assert self.upload is not None
+        ids = dict(trial.user_attrs.get("artifacts", {}))
+        for name in ("model.zip", "vecnormalize.pkl", "demonstrations.npz"):
+            path = out / name
+            if path.is_file():
+                renamed = path.with_name(f"seed{seed}-{name}")
+                path.rename(renamed)
+                ids[f"seed{seed}/{name}"] = self.upload(trial, renamed)
+        trial.set_user_attr("artifacts", ids)
+
+    def _record(
+        self, trial: optuna.Trial, per_seed: list[dict[str, Any]], curves: list[dict[str, Any]], start: float
+    ) -> None:
+        """Per-seed breakdown and summary as user attributes (after every seed, so partial
+        results survive pruning and failures)."""
+        trial.set_user_attr("per_seed", per_seed)
+        trial.set_user_attr("curves", curves)
+        trial.set_user_attr("wall_seconds", round(time.perf_counter() - start, 3))
+        trial.set_user_attr("value_rule", VALUE_RULE)
+        if not per_seed:
+            return
+        for key in ("n_exp", "n_rol", "n_fro", "n_fine", "n_tot"):
+            trial.set_user_attr(key, statistics.fmean(s[key] for s in per_seed))
+        trial.set_user_attr("reached", all(s["reached"] for s in per_seed))
+        trial.set_user_attr("n_reached", sum(s["reached"] for s in per_seed))
+        finals = [s["final_return"] for s in per_seed if not math.isnan(s["final_return"])]
+        if finals:
+            trial.set_user_attr("final_return", statistics.fmean(finals))

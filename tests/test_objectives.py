@@ -1,0 +1,118 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import optuna
+import pytest
+
+from acpstudy.errors import ConfigError
+from acpstudy.experts import Expert
+from acpstudy.objectives import Dimension, Objective, penalised_n_tot, resolve_tau, search_space, trial_step
+from acpstudy.tasks import TaskSpec
+
+#: Everything fixed but the PPO learning rate: a trial of AP takes a few seconds.
+QUICK = {"n_exp": 300, "bc.epochs": 20, "eval.every": 256, "eval.episodes": 5}
+
+
+def test_spaces_are_registered_per_method(ip_task: TaskSpec) -> None:
+    names = lambda m: {d.name for d in search_space(m, ip_task).dimensions}  # noqa: E731
+    assert "n_rol" not in names("ap") and "tau" not in names("acp-no-ext") and "tau" in names("acp")
+    assert "pirl_threshold" in names("pirl") and names("np") == {d for d in names("np") if d.startswith("ppo.")}
+    assert {"ppo.learning_rate", "ppo.n_steps", "ppo.batch_size", "ppo.n_epochs", "ppo.gamma", "ppo.gae_lambda",
+            "ppo.clip_range", "ppo.ent_coef", "ppo.vf_coef", "ppo.max_grad_norm"} <= names("np")
+    assert {"bc.learning_rate", "bc.epochs", "bc.batch_size", "critic.learning_rate", "critic.epochs", "n_rol",
+            "n_exp", "tau"} <= names("acp")
+
+
+def test_fixing_and_bounds(ip_task: TaskSpec) -> None:
+    space = search_space("acp", ip_task, fixed={"n_rol": "2000", "ppo.gamma": 0.99},
+                         ranges={"ppo.learning_rate": (1e-4, 2e-4)})
+    names = {d.name for d in space.dimensions}
+    assert "n_rol" not in names and "ppo.gamma" not in names and space.fixed == {"n_rol": 2000, "ppo.gamma": 0.99}
+    lr = next(d for d in space.dimensions if d.name == "ppo.learning_rate")
+    assert (lr.low, lr.high) == (1e-4, 2e-4)
+    with pytest.raises(ConfigError, match=r"inverted or empty bounds \[0.001, 1e-05\]"):
+        search_space("acp", ip_task, ranges={"ppo.learning_rate": (1e-3, 1e-5)})
+    with pytest.raises(ConfigError, match="log-scale bounds must be > 0"):
+        search_space("acp", ip_task, ranges={"ppo.learning_rate": (0.0, 1e-3)})
+    with pytest.raises(ConfigError, match="unknown parameter 'ppo.lr'"):
+        search_space("acp", ip_task, fixed={"ppo.lr": 1})
+    with pytest.raises(ConfigError, match="not a searched dimension"):
+        search_space("np", ip_task, ranges={"n_rol": (1, 10)})
+
+
+def test_reparametrised_sampling_records_true_values(ip_task: TaskSpec) -> None:
+    space = search_space("acp", ip_task)
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    trial = study.ask()
+    values = resolve_tau(space.sample(trial), ip_task, space)
+    assert trial.params["one_minus_ppo.gamma"] == pytest.approx(1 - values["ppo.gamma"])
+    assert values["ppo.n_steps"] == 2 ** trial.params["log2_ppo.n_steps"]
+    assert values["tau"] == pytest.approx(values["tau_fraction"] * 1.0 / (1 - values["ppo.gamma"]))
+    assert 0.9 <= values["ppo.gamma"] <= 0.9999
+
+
+def test_dimensions_round_trip() -> None:
+    d = Dimension("ppo.gamma", "one_minus_log", 0.9, 0.999)
+    assert Dimension.from_dict(d.to_dict()) == d
+    with pytest.raises(ConfigError):
+        Dimension("ppo.gamma", "one_minus_log", 0.9, 1.5)
+
+
+def test_trial_steps_keep_seeds_apart() -> None:
+    assert trial_step(0, 5000, 10_000) == 5000 and trial_step(1, 0, 10_000) == 10_001
+
+
+def _objective(task: TaskSpec, expert: Expert, cache: Path, **fixed: object) -> Objective:
+    space = search_space("ap", task, fixed={**QUICK, **fixed}, ranges={"ppo.learning_rate": (1e-4, 3e-4)})
+    space = type(space)(tuple(d for d in space.dimensions if d.name == "ppo.learning_rate"), space.fixed)
+    return Objective(task=task, method="ap", seeds=(0, 1), budget=512, space=space, cache_dir=cache, expert=expert)
+
+
+def test_a_seed_that_misses_the_target_counts_the_budget(ip_task: TaskSpec, ip_expert: Expert, cache_dir: Path) -> None:
+    impossible = ip_task.with_overrides(target_return=1e9)
+    objective = _objective(impossible, ip_expert, cache_dir)
+    study = optuna.create_study()
+    study.optimize(objective, n_trials=1)
+    t = study.trials[0]
+    assert t.state == optuna.trial.TrialState.COMPLETE
+    assert t.value == 300 + 0 + 512  # n_exp + n_rol + budget, for each seed
+    assert t.user_attrs["reached"] is False and t.user_attrs["n_reached"] == 0
+    per_seed = t.user_attrs["per_seed"]
+    assert [s["seed"] for s in per_seed] == [0, 1]
+    assert all(s["n_tot"] == s["n_exp"] + s["n_rol"] + s["n_fro"] + s["n_fine"] for s in per_seed)
+    assert t.user_attrs["params"]["n_exp"] == 300 and "ppo.learning_rate" in t.user_attrs["params"]
+    assert t.user_attrs["provenance"]["git_revision"] and t.user_attrs["provenance"]["versions"]["optuna"]
+    assert len(t.user_attrs["curves"]) == 2 and t.user_attrs["curves"][0]["steps"][0] == 0
+    # one report per evaluation, seeds apart
+    assert min(t.intermediate_values) == 0 and max(t.intermediate_values) == trial_step(1, 512, 512)
+
+
+def test_pruned_is_not_failed_and_failures_say_why(ip_task: TaskSpec, ip_expert: Expert, cache_dir: Path) -> None:
+    class AlwaysPrune(optuna.pruners.BasePruner):
+        def prune(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> bool:
+            return trial.last_step is not None and trial.last_step >= 256
+
+    impossible = ip_task.with_overrides(target_return=1e9)
+    study = optuna.create_study(pruner=AlwaysPrune())
+    study.optimize(_objective(impossible, ip_expert, cache_dir), n_trials=1)
+    t = study.trials[0]
+    assert t.state == optuna.trial.TrialState.PRUNED and t.user_attrs["per_seed"] == []
+    assert sorted(t.intermediate_values) == [0, 256] and t.intermediate_values[256] > 1e9 - 1001  # the shortfall
+
+    broken = _objective(ip_task, ip_expert, cache_dir, **{"ppo.gae_lambda": 0.95})
+    broken.seeds = (0,)
+    broken.budget = 0  # an invalid budget: the pipeline config rejects it inside the trial
+    study.optimize(broken, n_trials=1, catch=(Exception,))
+    t = study.trials[1]
+    assert t.state == optuna.trial.TrialState.FAIL
+    assert t.user_attrs["failure"].startswith("ConfigError: budget must be an integer >= 1")
+
+
+def test_penalty_rule_uses_the_budget() -> None:
+    class R:
+        n_tot, n_exp, n_rol, reached = 5000, 100, 900, False
+
+    assert penalised_n_tot(R(), 10_000) == 11_000  # type: ignore[arg-type]
+    R.reached = True
+    assert penalised_n_tot(R(), 10_000) == 5000  # type: ignore[arg-type]
