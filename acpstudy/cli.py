@@ -61,10 +61,19 @@ class _Parser(argparse.ArgumentParser):
 # -- run -------------------------------------------------------------------------------------
 
 
-def add_pipeline_arguments(p: argparse.ArgumentParser, *, with_seed: bool = True) -> None:
+def add_pipeline_arguments(
+    p: argparse.ArgumentParser,
+    *,
+    with_seed: bool = True,
+    task_required: bool = True,
+    methods: Sequence[str] = ("np", "ap", "pirl", "acp"),
+    method_default: str | None = "acp",
+) -> None:
     """Flags shared by ``run`` and ``study create``: task, method and pipeline settings."""
-    p.add_argument("--task", required=True, help="Gymnasium task id, e.g. InvertedPendulum-v5")
-    p.add_argument("--method", default="acp", choices=["np", "ap", "pirl", "acp"], help="pipeline (default: acp)")
+    p.add_argument("--task", required=task_required, help="Gymnasium task id, e.g. InvertedPendulum-v5")
+    p.add_argument(
+        "--method", default=method_default, choices=list(methods), help=f"{', '.join(methods)} (default: acp)"
+    )
     if with_seed:
         p.add_argument("--seed", type=_non_negative_int, default=0, help="run seed (default: 0)")
     p.add_argument("--n-exp", type=_positive_int, help="expert demonstration steps (default: the task's, Table I)")
@@ -87,7 +96,6 @@ def add_pipeline_arguments(p: argparse.ArgumentParser, *, with_seed: bool = True
         metavar="NAME=VALUE",
         help="any pipeline parameter, e.g. ppo.learning_rate=1e-4 (repeatable; `acpstudy params` lists them)",
     )
-    p.add_argument("--cache-dir", type=Path, help="expert cache (default: $ACPSTUDY_CACHE or ~/.cache/acpstudy)")
 
 
 def pipeline_params(args: argparse.Namespace) -> dict[str, Any]:
@@ -122,22 +130,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .data import load_trajectories
     from .experts import load_expert
     from .formatting import format_result
-    from .params import apply_params
-    from .pipelines import PipelineConfig, run_pipeline
+    from .params import make_config
+    from .pipelines import run_pipeline
     from .tasks import get_task
 
     task = get_task(args.task, target_return=args.target, r_max=args.r_max)
     if task.target_note and args.target is None:
         log.warning("%s: %s", task.env_id, task.target_note)
-    params = pipeline_params(args)
-    base = PipelineConfig(
-        task=task,
-        method=args.method,
-        seed=args.seed,
-        tau=params.get("tau"),
-        extended_step_limit=params.get("extended_step_limit", True),
-    )
-    config = apply_params(base, params)
+    config = make_config(task, args.method, seed=args.seed, params=pipeline_params(args))
     expert = load_expert(args.expert, task) if args.expert else None
     demos = load_trajectories(args.demos) if args.demos else None
     if args.method == "np" and (expert or demos):
@@ -189,6 +189,13 @@ def _cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_dashboard(args: argparse.Namespace) -> int:
+    from .dashboards import serve_dashboard
+
+    serve_dashboard(args.storage, host=args.host, port=args.port, artifacts=args.artifacts)
+    return 0
+
+
 # -- entry point -----------------------------------------------------------------------------
 
 
@@ -201,6 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_pipeline_arguments(run)
     run.add_argument("--expert", type=Path, help="your own SB3 expert model (.zip) instead of the zoo-trained one")
     run.add_argument("--demos", type=Path, help="your own demonstrations (.npz) instead of an expert")
+    run.add_argument("--cache-dir", type=Path, help="expert cache (default: $ACPSTUDY_CACHE or ~/.cache/acpstudy)")
     run.add_argument("--json", action="store_true", help="print the full result as JSON")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
     run.set_defaults(handler=_cmd_run)
@@ -212,13 +220,18 @@ def build_parser() -> argparse.ArgumentParser:
     params = sub.add_parser("params", help="list the pipeline parameters --set and studies accept")
     params.set_defaults(handler=_cmd_params)
 
-    for register in _EXTENSIONS:
-        register(sub)
+    dash = sub.add_parser("dashboard", help="serve optuna-dashboard for a storage, artifacts attached")
+    dash.add_argument("--storage", help="storage URL (default: sqlite:///acpstudy.db)")
+    dash.add_argument("--host", default="127.0.0.1", help="bind address (default: 127.0.0.1; the dashboard has no "
+                      "authentication)")
+    dash.add_argument("--port", type=_positive_int, default=8080, help="port (default: 8080)")
+    dash.add_argument("--artifacts", help="artifact store (default: the one the studies recorded)")
+    dash.set_defaults(handler=_cmd_dashboard)
+
+    from .study.cli import register as register_study
+
+    register_study(sub)
     return parser
-
-
-#: Subcommand groups of other modules: each adds its parsers to the subparsers object.
-_EXTENSIONS: list[Callable[[Any], None]] = []
 
 
 def _setup(verbosity: int) -> None:

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 from .pipelines import PipelineResult
 
-__all__ = ["format_result", "format_table"]
+__all__ = ["format_result", "format_status", "format_table"]
 
 
 def format_table(header: Sequence[str], rows: Sequence[Sequence[object]], *, align: str | None = None) -> str:
@@ -62,3 +63,49 @@ def _expert_note(r: PipelineResult) -> str:
     if r.expert.get("achieved_return") is not None:
         return f"expert {r.expert['algo']}, return {r.expert['achieved_return']:.1f}"
     return str(r.expert.get("source", ""))
+
+
+def format_status(status: Any) -> str:
+    """``acpstudy study status``: trials by state, the best trial and its step breakdown."""
+    counts = ", ".join(f"{n.lower()} {c}" for n, c in status.counts.items() if c)
+    lines = [
+        f"study {status.name}: {status.method.upper()} on {status.task} ({status.storage})",
+        f"trials: {counts or 'none'}",
+        f"sampler {status.sampler}, pruner {status.pruner}, seeds {status.seeds}, budget {status.budget:,}",
+    ]
+    if status.mean_trial_seconds is not None:
+        lines.append(f"time per complete trial: {status.mean_trial_seconds:.1f} s")
+    for r in status.running:
+        lines.append(f"running: trial {r['number']} for {r['seconds']:.0f} s")
+    if status.best is None:
+        lines.append("best: none complete yet")
+        return "\n".join(lines)
+    b = status.best
+    lines.append(
+        f"best: trial {b['number']}, mean n_tot {b['value']:,.0f} "
+        f"({'all seeds reached' if b['reached'] else 'not all seeds reached'})"
+    )
+    rows = [
+        [
+            s["seed"],
+            s["n_exp"],
+            s["n_rol"],
+            s["n_fro"],
+            s["n_fine"],
+            s["n_tot"],
+            s["reached"],
+            f"{s['final_return']:.1f}",
+        ]
+        for s in b["per_seed"]
+    ]
+    if rows:
+        lines.append(format_table(["seed", "n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached", "return"], rows))
+    params = ", ".join(f"{k}={_short(v)}" for k, v in sorted(b["params"].items()))
+    lines.append(f"params: {params or '(defaults)'}")
+    return "\n".join(lines)
+
+
+def _short(value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)

@@ -36,3 +36,19 @@ def ip_expert(ip_task: TaskSpec, cache_dir: Path) -> Expert:
 @pytest.fixture(scope="session")
 def ip_demos(ip_expert: Expert, ip_task: TaskSpec) -> Trajectories:
     return collect_demonstrations(ip_expert, ip_task, 1000, seed=0)
+
+
+@pytest.fixture(scope="session")
+def quick_spec(ip_task: TaskSpec):
+    """A factory of small AP studies on InvertedPendulum: only ppo.learning_rate is searched."""
+    from acpstudy.objectives import SearchSpace, search_space
+    from acpstudy.study import StudySpec
+
+    def make(*, seeds: tuple[int, ...] = (0,), budget: int = 1024, method: str = "ap", target: float | None = None,
+             **fixed: object) -> StudySpec:
+        values = {"n_exp": 300, "bc.epochs": 20, "eval.every": 256, "eval.episodes": 5, **fixed}
+        space = search_space(method, ip_task, fixed=values, ranges={"ppo.learning_rate": (1e-4, 3e-4)})
+        space = SearchSpace(tuple(d for d in space.dimensions if d.name == "ppo.learning_rate"), space.fixed)
+        return StudySpec(task=ip_task.env_id, method=method, space=space, seeds=seeds, budget=budget, target=target)
+
+    return make

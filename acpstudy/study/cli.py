@@ -1,0 +1,317 @@
+"""``acpstudy study ...`` and ``acpstudy worker``: flags -> StudySpec -> the service."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ..cli import _Parser, _positive_int, add_pipeline_arguments, pipeline_params
+from ..errors import ConfigError
+from ..storage import StorageOptions
+
+__all__ = ["spec_from_args"]
+
+
+def _assignments(items: list[str], flag: str) -> dict[str, str]:
+    out = {}
+    for text in items:
+        if "=" not in text:
+            raise ConfigError(f"{flag} expects NAME=VALUE, got {text!r}")
+        name, value = text.split("=", 1)
+        out[name.strip()] = value.strip()
+    return out
+
+
+def _range(text: str, name: str) -> tuple[float, float]:
+    try:
+        low, high = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise ConfigError(f"--range {name}: expected LOW:HIGH, got {text!r}") from None
+    return low, high
+
+
+def _config_file(path: Path | None) -> dict[str, Any]:
+    if path is None:
+        return {}
+    if not path.is_file():
+        raise ConfigError(f"config file {str(path)!r} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {str(path)!r} is not valid YAML/JSON: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {str(path)!r} must hold a mapping")
+    known = {
+        "task",
+        "method",
+        "study",
+        "storage",
+        "artifacts",
+        "sampler",
+        "pruner",
+        "sampler_options",
+        "pruner_options",
+        "seeds",
+        "seed_base",
+        "budget",
+        "target",
+        "r_max",
+        "fix",
+        "range",
+        "grid",
+        "expert",
+    }
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(f"config file {str(path)!r}: unknown keys {', '.join(unknown)}")
+    return data
+
+
+def spec_from_args(args: argparse.Namespace) -> Any:
+    """A validated :class:`StudySpec` from ``study create/run`` flags and an optional config file."""
+    from ..objectives import search_space
+    from ..params import convert, lookup
+    from ..tasks import get_task
+    from .spec import StudySpec
+
+    cfg = _config_file(getattr(args, "config", None))
+    task_id = args.task or cfg.get("task")
+    method = args.method or cfg.get("method") or "acp"
+    if not task_id:
+        raise ConfigError("give --task (or task: in the config file)")
+    target = args.target if args.target is not None else cfg.get("target")
+    r_max = args.r_max if args.r_max is not None else cfg.get("r_max")
+    task = get_task(task_id, target_return=target, r_max=r_max)
+    fixed: dict[str, Any] = {**(cfg.get("fix") or {}), **pipeline_params(args), **_assignments(args.fix, "--fix")}
+    fixed = {name: convert(lookup(name), value) for name, value in fixed.items()}
+    budget = int(fixed.pop("budget", cfg.get("budget", 1_000_000)))
+    ranges = {name: tuple(v) for name, v in (cfg.get("range") or {}).items()}
+    ranges.update({name: _range(v, name) for name, v in _assignments(args.range, "--range").items()})
+    grid = {name: list(v) for name, v in (cfg.get("grid") or {}).items()}
+    grid.update({name: v.split(",") for name, v in _assignments(args.grid, "--grid").items()})
+    space = search_space(method, task, fixed=fixed, ranges=ranges, grid=grid)
+    seeds_value = args.seeds if args.seeds is not None else cfg.get("seeds", 3)
+    base = args.seed_base if args.seed_base is not None else int(cfg.get("seed_base", 0))
+    seeds = tuple(seeds_value) if isinstance(seeds_value, list) else tuple(range(base, base + int(seeds_value)))
+    expert = dict(cfg.get("expert") or {})
+    for key in ("seed", "budget"):
+        if f"expert.{key}" in fixed:
+            expert[key] = fixed.pop(f"expert.{key}")
+    return StudySpec(
+        task=task.env_id,
+        method=method,
+        space=space,
+        seeds=seeds,
+        budget=budget,
+        sampler=args.sampler or cfg.get("sampler", "tpe"),
+        sampler_options=dict(cfg.get("sampler_options") or {}),
+        pruner=args.pruner or cfg.get("pruner", "none"),
+        pruner_options=dict(cfg.get("pruner_options") or {}),
+        target=target,
+        r_max=r_max,
+        expert=expert,
+    )
+
+
+def _default_name(args: argparse.Namespace) -> str:
+    if args.study:
+        return str(args.study)
+    cfg = _config_file(getattr(args, "config", None))
+    if cfg.get("study"):
+        return str(cfg["study"])
+    task = args.task or cfg.get("task")
+    method = args.method or cfg.get("method") or "acp"
+    return f"{task}-{method}"
+
+
+def _storage(args: argparse.Namespace) -> str | None:
+    cfg = _config_file(getattr(args, "config", None))
+    return args.storage or cfg.get("storage")
+
+
+def _options(args: argparse.Namespace) -> StorageOptions:
+    return StorageOptions(heartbeat_interval=args.heartbeat_interval, grace_period=args.grace_period)
+
+
+def _create(args: argparse.Namespace) -> tuple[Any, bool]:
+    from .service import create_study
+
+    spec = spec_from_args(args)
+    return create_study(
+        _default_name(args),
+        spec,
+        storage_url=_storage(args),
+        artifacts=args.artifacts,
+        cache_dir=args.cache_dir,
+        build_expert=not args.defer_expert,
+        expert_file=args.expert,
+        demos_file=args.demos,
+        progress=sys.stderr.isatty(),
+    )
+
+
+def _cmd_create(args: argparse.Namespace) -> int:
+    study, created = _create(args)
+    verb = "created" if created else "exists, resumed"
+    print(f"study {study.study_name} {verb} in {_storage(args) or 'sqlite:///acpstudy.db'}")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from ..formatting import format_status
+    from .service import run_workers, study_status
+
+    if args.task or args.config:
+        study, _ = _create(args)
+        name = study.study_name
+    elif args.study:
+        name = args.study
+    else:
+        raise ConfigError("give --study NAME to resume a study, or --task (and --method) to create one")
+    codes = run_workers(
+        name,
+        _storage(args),
+        n_workers=args.workers,
+        n_trials=args.n_trials,
+        cache_dir=args.cache_dir,
+        artifacts=args.artifacts,
+        options=_options(args),
+        progress=sys.stderr.isatty(),
+    )
+    print(format_status(study_status(name, _storage(args))))
+    if any(code != 0 for code in codes):
+        print(f"acpstudy: error: workers exited with {codes}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from ..formatting import format_status
+    from .service import study_status
+
+    status = study_status(args.study, args.storage)
+    print(json.dumps(status.to_dict(), indent=2, default=str) if args.json else format_status(status))
+    return 0
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from ..formatting import format_table
+    from .service import list_studies
+
+    rows = list_studies(args.storage)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(
+            format_table(
+                ["study", "task", "method", "purpose", "trials"],
+                [[r["name"], r["task"], r["method"], r["purpose"], r["trials"]] for r in rows],
+                align="llllr",
+            )
+        )
+    return 0
+
+
+def _cmd_worker(args: argparse.Namespace) -> int:
+    from .service import run_worker
+
+    report = run_worker(
+        args.study,
+        args.storage,
+        n_trials=args.n_trials,
+        cache_dir=args.cache_dir,
+        artifacts=args.artifacts,
+        options=_options(args),
+        worker_index=args.worker_index,
+    )
+    return 130 if report.interrupted else 0
+
+
+def _add_storage(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--storage", help="storage URL (default: sqlite:///acpstudy.db)")
+
+
+def _add_worker_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--artifacts", help="artifact store: a folder or s3://bucket (default: beside the storage)")
+    p.add_argument("--cache-dir", type=Path, help="expert cache (default: $ACPSTUDY_CACHE or ~/.cache/acpstudy)")
+    p.add_argument(
+        "--heartbeat-interval",
+        type=_positive_int,
+        default=StorageOptions.heartbeat_interval,
+        help="seconds between heartbeats (default: %(default)s)",
+    )
+    p.add_argument(
+        "--grace-period",
+        type=_positive_int,
+        default=StorageOptions.grace_period,
+        help="seconds without heartbeat before a trial is failed and retried (default: %(default)s)",
+    )
+
+
+def _add_spec_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
+    p.add_argument("--study", help="study name (default: <task>-<method>)")
+    p.add_argument("--config", type=Path, help="YAML/JSON file with any of these settings (flags win)")
+    add_pipeline_arguments(
+        p,
+        with_seed=False,
+        task_required=required,
+        method_default=None,
+        methods=("np", "ap", "pirl", "acp", "acp-no-ext", "acp-no-res"),
+    )
+    p.add_argument("--sampler", help="tpe (default), random, qmc, gp, cmaes or grid")
+    p.add_argument("--pruner", help="none (default), median, halving or hyperband")
+    p.add_argument("--seeds", type=_positive_int, help="seeds per trial (default: 3, as in the paper)")
+    p.add_argument("--seed-base", type=int, help="first seed (default: 0)")
+    p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="fix a parameter (repeatable)")
+    p.add_argument("--range", action="append", default=[], metavar="NAME=LOW:HIGH", help="new bounds (repeatable)")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="NAME=V1,V2,...",
+        help="grid values, for --sampler grid (repeatable)",
+    )
+    p.add_argument("--expert", type=Path, help="your own SB3 expert model for the whole study")
+    p.add_argument("--demos", type=Path, help="your own demonstrations (.npz) for the whole study")
+    p.add_argument("--defer-expert", action="store_true", help="let the first worker build the expert")
+    _add_storage(p)
+    _add_worker_options(p)
+
+
+def register(sub: Any) -> None:
+    study = sub.add_parser("study", help="create, run, inspect Optuna studies of the pipelines")
+    ssub = study.add_subparsers(dest="study_command", required=True, parser_class=_Parser)
+
+    create = ssub.add_parser("create", help="create a study (or resume one of the same task, method, direction)")
+    _add_spec_arguments(create, required=False)
+    create.set_defaults(handler=_cmd_create)
+
+    run = ssub.add_parser("run", help="create or resume a study and run N local worker processes")
+    _add_spec_arguments(run, required=False)
+    run.add_argument("--workers", type=_positive_int, default=1, help="local worker processes (default: 1)")
+    run.add_argument("--n-trials", type=_positive_int, help="stop at this many finished trials in the study")
+    run.set_defaults(handler=_cmd_run)
+
+    status = ssub.add_parser("status", help="trials by state, best so far, time per trial")
+    status.add_argument("--study", required=True)
+    _add_storage(status)
+    status.add_argument("--json", action="store_true")
+    status.set_defaults(handler=_cmd_status)
+
+    lst = ssub.add_parser("list", help="the studies in a storage")
+    _add_storage(lst)
+    lst.add_argument("--json", action="store_true")
+    lst.set_defaults(handler=_cmd_list)
+
+    worker = sub.add_parser("worker", help="one worker process: pull trials of a study until it has --n-trials")
+    worker.add_argument("--study", required=True)
+    _add_storage(worker)
+    worker.add_argument("--n-trials", type=_positive_int, help="stop at this many finished trials in the study")
+    worker.add_argument("--worker-index", type=int, default=0, help="a label for logs and sampler seeds")
+    _add_worker_options(worker)
+    worker.set_defaults(handler=_cmd_worker)

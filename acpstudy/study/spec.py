@@ -1,0 +1,177 @@
+"""What a study is: its spec (stored in the study itself), samplers and pruners by name.
+
+A study is a plain Optuna study. Its definition — task, method, seeds, budget, search space,
+sampler and pruner — lives in the study user attribute ``acpstudy.spec``, so any worker on any
+machine can join with only the study name and the storage URL, and the stock ``optuna`` CLI and
+optuna-dashboard read it as they read any study.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import optuna
+
+from ..config import EvalConfig, check_positive_int
+from ..errors import ConfigError
+from ..experts import ExpertConfig
+from ..objectives import METHOD_VARIANTS, SearchSpace
+from ..tasks import TaskSpec, get_task
+
+__all__ = ["PRUNERS", "SAMPLERS", "SPEC_ATTR", "StudySpec", "make_pruner", "make_sampler"]
+
+SPEC_ATTR = "acpstudy.spec"
+EXPERT_ATTR = "acpstudy.expert"
+DEMOS_ATTR = "acpstudy.demonstrations"
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """The definition of one study."""
+
+    task: str  #: env id
+    method: str  #: np, ap, pirl, acp, acp-no-ext, acp-no-res
+    space: SearchSpace
+    seeds: tuple[int, ...] = (0, 1, 2)
+    budget: int = 1_000_000
+    sampler: str = "tpe"
+    sampler_options: dict[str, Any] = field(default_factory=dict)
+    pruner: str = "none"
+    pruner_options: dict[str, Any] = field(default_factory=dict)
+    target: float | None = None  #: user-given G_tar (None: the task's)
+    r_max: float | None = None
+    expert: dict[str, Any] = field(default_factory=dict)  #: ExpertConfig fields
+    direction: str = "minimize"
+    purpose: str = "tune"  #: "tune", "sweep" or "reeval" (re-evaluation of a best trial)
+
+    def __post_init__(self) -> None:
+        if self.method not in METHOD_VARIANTS:
+            raise ConfigError(f"unknown method {self.method!r}; choose one of {', '.join(METHOD_VARIANTS)}")
+        if self.sampler not in SAMPLERS:
+            raise ConfigError(f"unknown sampler {self.sampler!r}; choose one of {', '.join(SAMPLERS)}")
+        if self.pruner not in PRUNERS:
+            raise ConfigError(f"unknown pruner {self.pruner!r}; choose one of {', '.join(PRUNERS)}")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds) or any(s < 0 for s in self.seeds):
+            raise ConfigError(f"seeds must be distinct non-negative integers, got {list(self.seeds)}")
+        check_positive_int("budget", self.budget)
+        if self.direction != "minimize":
+            raise ConfigError(f"acpstudy studies minimise n_tot; direction {self.direction!r} is not supported")
+        if self.sampler == "grid":
+            searched = [d.name for d in self.space.dimensions if d.kind != "categorical"]
+            if searched or not self.space.dimensions:
+                raise ConfigError(
+                    "the grid sampler needs --grid values for every searched parameter; "
+                    f"fix or grid these: {', '.join(searched) or '(none gridded)'}"
+                )
+        ExpertConfig(**self.expert)  # validates
+        self._check_fixed_values()
+
+    def _check_fixed_values(self) -> None:
+        """The fixed values must make a valid pipeline with the task's defaults for the rest."""
+        from ..objectives import METHOD_VARIANTS
+        from ..params import make_config
+
+        method, switches = METHOD_VARIANTS[self.method]
+        fixed = {k: v for k, v in self.space.fixed.items() if k != "tau_fraction"}
+        make_config(self.task_spec(), method, params={"budget": self.budget, **fixed, **switches})
+
+    def task_spec(self) -> TaskSpec:
+        return get_task(self.task, target_return=self.target, r_max=self.r_max)
+
+    @property
+    def expert_config(self) -> ExpertConfig:
+        return ExpertConfig(**self.expert)
+
+    @property
+    def eval_every(self) -> int:
+        return int(self.space.fixed.get("eval.every", EvalConfig().every))
+
+    @property
+    def grid_size(self) -> int | None:
+        if self.sampler != "grid":
+            return None
+        size = 1
+        for values in self.space.grid.values():
+            size *= len(values)
+        return size
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["space"] = self.space.to_dict()
+        d["seeds"] = list(self.seeds)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> StudySpec:
+        d = dict(d)
+        d["space"] = SearchSpace.from_dict(d["space"])
+        d["seeds"] = tuple(d["seeds"])
+        return cls(**d)
+
+    def identity(self) -> tuple[str, str, str]:
+        """What must agree for a worker or a second ``create`` to join an existing study."""
+        return (self.task, self.method, self.direction)
+
+
+# -- samplers and pruners --------------------------------------------------------------------
+
+SamplerFactory = Callable[[StudySpec, int], optuna.samplers.BaseSampler]
+PrunerFactory = Callable[[StudySpec], optuna.pruners.BasePruner]
+
+
+def _tpe(spec: StudySpec, seed: int) -> optuna.samplers.BaseSampler:
+    opts = {"n_startup_trials": 10, "multivariate": True, "constant_liar": True, **spec.sampler_options}
+    return optuna.samplers.TPESampler(seed=seed, **opts)
+
+
+def _cmaes(spec: StudySpec, seed: int) -> optuna.samplers.BaseSampler:
+    try:
+        import cmaes  # noqa: F401
+    except ImportError:
+        raise ConfigError("the cmaes sampler needs the 'cmaes' package: pip install cmaes") from None
+    return optuna.samplers.CmaEsSampler(seed=seed, **spec.sampler_options)
+
+
+def _grid(spec: StudySpec, seed: int) -> optuna.samplers.BaseSampler:
+    return optuna.samplers.GridSampler(spec.space.grid, seed=seed)
+
+
+SAMPLERS: dict[str, SamplerFactory] = {
+    "tpe": _tpe,
+    "random": lambda spec, seed: optuna.samplers.RandomSampler(seed=seed),
+    "qmc": lambda spec, seed: optuna.samplers.QMCSampler(seed=seed, scramble=True, **spec.sampler_options),
+    "gp": lambda spec, seed: optuna.samplers.GPSampler(seed=seed, **spec.sampler_options),
+    "cmaes": _cmaes,
+    "grid": _grid,
+}
+
+
+def _hyperband(spec: StudySpec) -> optuna.pruners.BasePruner:
+    opts = {
+        "min_resource": spec.eval_every,
+        "max_resource": len(spec.seeds) * (spec.budget + 1),
+        "reduction_factor": 3,
+        **spec.pruner_options,
+    }
+    return optuna.pruners.HyperbandPruner(**opts)
+
+
+PRUNERS: dict[str, PrunerFactory] = {
+    "none": lambda spec: optuna.pruners.NopPruner(),
+    "median": lambda spec: optuna.pruners.MedianPruner(**{"n_startup_trials": 5, **spec.pruner_options}),
+    "halving": lambda spec: optuna.pruners.SuccessiveHalvingPruner(
+        **{"min_resource": spec.eval_every, "reduction_factor": 3, **spec.pruner_options}
+    ),
+    "hyperband": _hyperband,
+}
+
+
+def make_sampler(spec: StudySpec, seed: int) -> optuna.samplers.BaseSampler:
+    return SAMPLERS[spec.sampler](spec, seed)
+
+
+def make_pruner(spec: StudySpec) -> optuna.pruners.BasePruner:
+    return PRUNERS[spec.pruner](spec)
