@@ -195,7 +195,8 @@ def default_artifact_location(storage_url: str | None) -> str:
 
 
 def artifact_store(location: str) -> Any:
-    """An Optuna artifact store: a folder path, or ``s3://bucket[/prefix]``."""
+    """An Optuna artifact store: a folder path, or ``s3://bucket`` (``AWS_ENDPOINT_URL`` for
+    S3-compatible servers such as MinIO)."""
     if location.startswith("s3://"):
         try:
             import boto3
@@ -203,7 +204,10 @@ def artifact_store(location: str) -> Any:
             raise StorageError("s3:// artifact stores need boto3: pip install 'acpstudy[s3]'") from None
         from optuna.artifacts import Boto3ArtifactStore
 
-        bucket = location[len("s3://") :].split("/", 1)[0]
+        bucket, _, prefix = location[len("s3://") :].partition("/")
+        if prefix.strip("/"):
+            raise StorageError(f"artifact store {location!r}: give a bucket only (s3://{bucket}); "
+                               "Optuna's Boto3ArtifactStore has no key prefix")
         endpoint = os.environ.get("AWS_ENDPOINT_URL")
         client = boto3.client("s3", endpoint_url=endpoint) if endpoint else None
         return Boto3ArtifactStore(bucket, client=client)
