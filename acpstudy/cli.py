@@ -196,6 +196,29 @@ def _cmd_dashboard(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .reports import export
+    from .reports.table import to_markdown
+
+    report = export(
+        args.storage,
+        out_dir=args.out,
+        formats=args.formats or ("latex", "markdown", "csv"),
+        reeval=not args.no_reeval,
+        reeval_seeds=range(1000, 1000 + args.reeval_seeds),
+        workers=args.workers,
+        cache_dir=args.cache_dir,
+        dashboard=not args.no_dashboard,
+        progress=sys.stderr.isatty(),
+    )
+    print(to_markdown(report.table), end="")
+    for problem in report.problems:
+        print(f"acpstudy: warning: {problem}", file=sys.stderr)
+    print(f"wrote {len(report.files)} files to {args.out}/ and {report.dashboard_figures} figures into the studies "
+          f"(see them: acpstudy dashboard --storage {args.storage or 'sqlite:///acpstudy.db'})")
+    return 0
+
+
 # -- entry point -----------------------------------------------------------------------------
 
 
@@ -227,6 +250,20 @@ def build_parser() -> argparse.ArgumentParser:
     dash.add_argument("--port", type=_positive_int, default=8080, help="port (default: 8080)")
     dash.add_argument("--artifacts", help="artifact store (default: the one the studies recorded)")
     dash.set_defaults(handler=_cmd_dashboard)
+
+    exp = sub.add_parser("export", help="Table I, ablations, sweeps and figures from the studies of a storage")
+    exp.add_argument("--storage", help="storage URL (default: sqlite:///acpstudy.db)")
+    exp.add_argument("--format", action="append", dest="formats", metavar="FORMAT",
+                     help="latex, markdown or csv (repeatable; default: all three)")
+    exp.add_argument("--out", type=Path, default=Path("acpstudy-report"), help="output folder (default: "
+                     "acpstudy-report)")
+    exp.add_argument("--reeval-seeds", type=_positive_int, default=3,
+                     help="fresh seeds of each best trial's re-evaluation (default: 3, seeds 1000, 1001, ...)")
+    exp.add_argument("--no-reeval", action="store_true", help="use stored re-evaluations only, run none")
+    exp.add_argument("--workers", type=_positive_int, default=1, help="re-evaluations run at once (default: 1)")
+    exp.add_argument("--cache-dir", type=Path, help="expert cache (default: $ACPSTUDY_CACHE or ~/.cache/acpstudy)")
+    exp.add_argument("--no-dashboard", action="store_true", help="do not write the note and figures into the studies")
+    exp.set_defaults(handler=_cmd_export)
 
     from .study.cli import register as register_study
 

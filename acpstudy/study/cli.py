@@ -87,14 +87,22 @@ def spec_from_args(args: argparse.Namespace) -> Any:
     target = args.target if args.target is not None else cfg.get("target")
     r_max = args.r_max if args.r_max is not None else cfg.get("r_max")
     task = get_task(task_id, target_return=target, r_max=r_max)
+    over = getattr(args, "over", None)
+    if over is not None and not args.method and not cfg.get("method"):
+        method = SWEEP_METHODS[over]
     fixed: dict[str, Any] = {**(cfg.get("fix") or {}), **pipeline_params(args), **_assignments(args.fix, "--fix")}
     fixed = {name: convert(lookup(name), value) for name, value in fixed.items()}
-    budget = int(fixed.pop("budget", cfg.get("budget", 1_000_000)))
+    default_budget = SWEEP_BUDGETS.get(over, 1_000_000) if over else 1_000_000
+    budget = int(fixed.pop("budget", cfg.get("budget", default_budget)))
     ranges = {name: tuple(v) for name, v in (cfg.get("range") or {}).items()}
     ranges.update({name: _range(v, name) for name, v in _assignments(args.range, "--range").items()})
     grid = {name: list(v) for name, v in (cfg.get("grid") or {}).items()}
     grid.update({name: v.split(",") for name, v in _assignments(args.grid, "--grid").items()})
-    space = search_space(method, task, fixed=fixed, ranges=ranges, grid=grid)
+    groups = None
+    if over is not None:  # a sweep: one gridded parameter, every other one at its default
+        raw = args.values or ",".join(map(str, SWEEP_VALUES[over]))
+        grid, groups = {over: raw.split(",")}, ()
+    space = search_space(method, task, fixed=fixed, ranges=ranges, grid=grid, groups=groups)
     seeds_value = args.seeds if args.seeds is not None else cfg.get("seeds", 3)
     base = args.seed_base if args.seed_base is not None else int(cfg.get("seed_base", 0))
     seeds = tuple(seeds_value) if isinstance(seeds_value, list) else tuple(range(base, base + int(seeds_value)))
@@ -108,14 +116,22 @@ def spec_from_args(args: argparse.Namespace) -> Any:
         space=space,
         seeds=seeds,
         budget=budget,
-        sampler=args.sampler or cfg.get("sampler", "tpe"),
+        sampler="grid" if over is not None else args.sampler or cfg.get("sampler", "tpe"),
         sampler_options=dict(cfg.get("sampler_options") or {}),
         pruner=args.pruner or cfg.get("pruner", "none"),
         pruner_options=dict(cfg.get("pruner_options") or {}),
         target=target,
         r_max=r_max,
         expert=expert,
+        purpose="sweep" if over is not None else "tune",
     )
+
+
+#: The sweeps of the paper's Fig. 3: parameter -> method, default grid, default budget.
+SWEEP_METHODS = {"n_rol": "acp", "n_exp": "ap"}
+SWEEP_VALUES = {"n_rol": (0, 250, 500, 1000, 2000, 5000), "n_exp": (100, 200, 500, 1000, 2000, 5000, 10000)}
+#: n_exp sweeps measure the return after BC (the evaluation at step 0): one PPO update suffices.
+SWEEP_BUDGETS = {"n_exp": 1}
 
 
 def _default_name(args: argparse.Namespace) -> str:
@@ -125,6 +141,8 @@ def _default_name(args: argparse.Namespace) -> str:
     if cfg.get("study"):
         return str(cfg["study"])
     task = args.task or cfg.get("task")
+    if getattr(args, "over", None):
+        return f"{task}-sweep-{args.over}"
     method = args.method or cfg.get("method") or "acp"
     return f"{task}-{method}"
 
@@ -188,6 +206,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"acpstudy: error: workers exited with {codes}", file=sys.stderr)
         return 1
     return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    if args.sampler not in (None, "grid"):
+        raise ConfigError(f"a sweep uses the grid sampler, not {args.sampler!r}")
+    if args.create_only:
+        return _cmd_create(args)
+    return _cmd_run(args)
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
@@ -296,6 +322,17 @@ def register(sub: Any) -> None:
     run.add_argument("--workers", type=_positive_int, default=1, help="local worker processes (default: 1)")
     run.add_argument("--n-trials", type=_positive_int, help="stop at this many finished trials in the study")
     run.set_defaults(handler=_cmd_run)
+
+    sweep = ssub.add_parser("sweep", help="a grid study over n_rol (Fig. 3b) or n_exp (Fig. 3a), run by N workers")
+    _add_spec_arguments(sweep, required=False)
+    sweep.add_argument("--over", required=True, choices=tuple(SWEEP_METHODS),
+                       help="the swept parameter (n_rol: ACP, n_tot over n_rol; n_exp: AP, return after BC)")
+    sweep.add_argument("--values", help="comma-separated grid (default: n_rol 0,250,500,1000,2000,5000; "
+                       "n_exp 100,...,10000)")
+    sweep.add_argument("--workers", type=_positive_int, default=1, help="local worker processes (default: 1)")
+    sweep.add_argument("--n-trials", type=_positive_int, help=argparse.SUPPRESS)
+    sweep.add_argument("--create-only", action="store_true", help="create the study, run no worker")
+    sweep.set_defaults(handler=_cmd_sweep)
 
     status = ssub.add_parser("status", help="trials by state, best so far, time per trial")
     status.add_argument("--study", required=True)

@@ -1,0 +1,22 @@
+"""Reports from a storage: the paper's Table I, ablations, sweeps and figures (``acpstudy export``)."""
+
+from .collect import Collection, MethodResult, SweepResult, collect, reevaluate
+from .export import FORMATS, ExportReport, export
+from .table import Table, ablation_table, table_one, to_csv, to_latex, to_markdown
+
+__all__ = [
+    "FORMATS",
+    "Collection",
+    "ExportReport",
+    "MethodResult",
+    "SweepResult",
+    "Table",
+    "ablation_table",
+    "collect",
+    "export",
+    "reevaluate",
+    "table_one",
+    "to_csv",
+    "to_latex",
+    "to_markdown",
+]

@@ -1,0 +1,329 @@
+"""Read the studies of a storage into what the reports need, and re-evaluate best trials.
+
+A method of a task is represented by the best COMPLETE trial of its tuning studies, re-run on
+fresh seeds (1000, 1001, 1002 by default: the searches use 0, 1, 2) so that a table is not the
+lucky maximum of a search. The re-evaluation is a study of its own, ``<study>.reeval-t<trial>``
+(purpose ``reeval``), whose single trial has every parameter fixed to the best trial's values; it
+is stored next to its source and reused by later exports.
+
+Nothing here raises on a study it cannot use: each problem becomes a line of
+:attr:`Collection.problems`, and the tables mark what is missing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import subprocess
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import optuna
+from optuna.trial import FrozenTrial, TrialState
+
+from ..errors import ConfigError
+from ..objectives import SearchSpace
+from ..storage import StorageOptions, open_storage, redact
+from ..study.spec import EXPERT_ATTR, SPEC_ATTR, StudySpec
+
+__all__ = ["Collection", "MethodResult", "SweepResult", "collect", "reevaluate"]
+
+REEVAL_SEEDS = (1000, 1001, 1002)
+TABLE_METHODS = ("np", "ap", "pirl", "acp")
+ABLATION_METHODS = ("acp", "acp-no-ext", "acp-no-res")
+SEED_KEYS = ("n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached")
+
+
+@dataclass(frozen=True)
+class MethodResult:
+    """One method on one task: the per-seed records of its (re-evaluated) best trial."""
+
+    task: str
+    method: str
+    study: str  #: the tuning study
+    trial: int  #: the best trial's number in it
+    per_seed: tuple[dict[str, Any], ...]
+    curves: tuple[dict[str, Any], ...]
+    reevaluated: bool  #: False: the search trial itself (no re-evaluation stored or run)
+    source: str  #: the study the per-seed records come from (tuning or re-evaluation)
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def seeds(self) -> int:
+        return len(self.per_seed)
+
+    @property
+    def reached(self) -> bool:
+        return bool(self.per_seed) and all(s["reached"] for s in self.per_seed)
+
+    def values(self, key: str) -> list[float]:
+        return [float(s[key]) for s in self.per_seed]
+
+    def mean(self, key: str) -> float:
+        v = self.values(key)
+        return sum(v) / len(v) if v else math.nan
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """A grid study over ``parameter``: per grid value, the per-seed records."""
+
+    task: str
+    method: str
+    study: str
+    parameter: str
+    points: tuple[tuple[float, tuple[dict[str, Any], ...]], ...]  #: (value, per-seed records), sorted
+    target: float
+
+
+@dataclass
+class Collection:
+    storage: str
+    results: dict[tuple[str, str], MethodResult] = field(default_factory=dict)  #: (task, method)
+    sweeps: list[SweepResult] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+    studies: dict[str, StudySpec] = field(default_factory=dict)  #: every readable acpstudy study
+
+    @property
+    def tasks(self) -> list[str]:
+        return sorted({task for task, _ in self.results})
+
+
+def _valid_seed_record(s: Any) -> bool:
+    if not isinstance(s, dict) or any(k not in s for k in SEED_KEYS):
+        return False
+    return all(isinstance(s[k], (int, float)) and not isinstance(s[k], bool) for k in SEED_KEYS[:-1])
+
+
+def _per_seed(trial: FrozenTrial, where: str, problems: list[str]) -> tuple[dict[str, Any], ...] | None:
+    raw = trial.user_attrs.get("per_seed")
+    if not isinstance(raw, list) or not raw or not all(_valid_seed_record(s) for s in raw):
+        problems.append(f"{where}: trial {trial.number} has no readable per_seed attribute; skipped")
+        return None
+    return tuple(raw)
+
+
+def _curves(trial: FrozenTrial, where: str, problems: list[str]) -> tuple[dict[str, Any], ...]:
+    raw = trial.user_attrs.get("curves", [])
+    ok = []
+    for c in raw if isinstance(raw, list) else []:
+        try:
+            steps, mean, std = (list(map(float, c[k])) for k in ("steps", "mean", "std"))
+        except (TypeError, KeyError, ValueError):
+            continue
+        if steps and len(steps) == len(mean) == len(std):
+            ok.append({"seed": c.get("seed"), "steps": steps, "mean": mean, "std": std})
+    if len(ok) != (len(raw) if isinstance(raw, list) else 1):
+        problems.append(f"{where}: trial {trial.number} has a corrupted curves attribute; its learning curves "
+                        "are left out of the figures")
+    return tuple(ok)
+
+
+def _best(study: optuna.Study) -> FrozenTrial | None:
+    done = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.value is not None]
+    return min(done, key=lambda t: (t.value, t.number)) if done else None
+
+
+def reeval_name(study: str, trial: int) -> str:
+    return f"{study}.reeval-t{trial}"
+
+
+def collect(storage_url: str | None) -> Collection:
+    """Every usable result in the storage; problems are recorded, never raised."""
+    storage = open_storage(storage_url, heartbeat=False, create=False)
+    out = Collection(storage=redact(storage_url or "sqlite:///acpstudy.db"))
+    summaries = storage.get_all_studies()
+    if not summaries:
+        out.problems.append(f"no studies in {out.storage}")
+        return out
+    specs: dict[str, StudySpec] = {}
+    for s in summaries:
+        raw = s.user_attrs.get(SPEC_ATTR)
+        if raw is None:
+            continue  # a study of someone else's: not ours to report
+        try:
+            specs[s.study_name] = StudySpec.from_dict(raw)
+        except (ConfigError, KeyError, TypeError, ValueError) as exc:
+            out.problems.append(f"study {s.study_name}: unreadable {SPEC_ATTR} attribute ({exc}); skipped")
+    out.studies = specs
+    if not specs:
+        out.problems.append(f"no acpstudy studies in {out.storage}")
+    reevals = {name: spec for name, spec in specs.items() if spec.purpose == "reeval"}
+    for name, spec in sorted(specs.items()):
+        study = optuna.load_study(study_name=name, storage=storage)
+        if spec.purpose == "sweep":
+            sweep = _sweep(study, spec, out.problems)
+            if sweep is not None:
+                out.sweeps.append(sweep)
+            continue
+        if spec.purpose != "tune":
+            continue
+        best = _best(study)
+        if best is None:
+            out.problems.append(f"study {name} ({spec.task}, {spec.method}): no COMPLETE trial yet")
+            continue
+        result = _method_result(storage, study, spec, best, reevals, out.problems)
+        if result is None:
+            continue
+        key = (spec.task, spec.method)
+        old = out.results.get(key)
+        if old is None or _rank(result) < _rank(old):
+            out.results[key] = result
+    return out
+
+
+def _rank(r: MethodResult) -> tuple[int, float]:
+    return (0 if r.reevaluated else 1, r.mean("n_tot") if r.reached else math.inf)
+
+
+def _method_result(storage: Any, study: optuna.Study, spec: StudySpec, best: FrozenTrial,
+                   reevals: dict[str, StudySpec], problems: list[str]) -> MethodResult | None:
+    name = study.study_name
+    source, trial, reevaluated = name, best, False
+    rname = reeval_name(name, best.number)
+    if rname in reevals:
+        rstudy = optuna.load_study(study_name=rname, storage=storage)
+        rbest = _best(rstudy)
+        if rbest is not None:
+            source, trial, reevaluated = rname, rbest, True
+        else:
+            problems.append(f"study {rname}: the re-evaluation has no COMPLETE trial; using the search trial")
+    per_seed = _per_seed(trial, f"study {source}", problems)
+    if per_seed is None:
+        return None
+    return MethodResult(
+        task=spec.task, method=spec.method, study=name, trial=best.number, per_seed=per_seed,
+        curves=_curves(trial, f"study {source}", problems), reevaluated=reevaluated, source=source,
+        params=dict(best.user_attrs.get("params", best.params)),
+    )
+
+
+def _sweep(study: optuna.Study, spec: StudySpec, problems: list[str]) -> SweepResult | None:
+    grid = spec.space.grid
+    if len(grid) != 1:
+        problems.append(f"study {study.study_name}: a sweep must grid exactly one parameter; skipped")
+        return None
+    (param,) = grid
+    points: dict[float, list[dict[str, Any]]] = {}
+    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+        params = t.user_attrs.get("params", {})
+        if param not in params:
+            continue
+        per_seed = _per_seed(t, f"study {study.study_name}", problems)
+        if per_seed is None:
+            continue
+        curves = _curves(t, f"study {study.study_name}", problems)
+        for record, curve in zip(per_seed, curves or [None] * len(per_seed)):
+            start = curve["mean"][0] if curve and curve["steps"] and curve["steps"][0] == 0 else None
+            points.setdefault(float(params[param]), []).append(
+                {**record, "initial_return": start if start is not None else record.get("pretrained_return")})
+    if not points:
+        problems.append(f"study {study.study_name}: no COMPLETE sweep trial yet")
+        return None
+    target = spec.task_spec().target_return
+    return SweepResult(task=spec.task, method=spec.method, study=study.study_name, parameter=param,
+                       points=tuple((v, tuple(points[v])) for v in sorted(points)), target=float(target or math.nan))
+
+
+# -- re-evaluation ---------------------------------------------------------------------------
+
+
+def reeval_spec(spec: StudySpec, best: FrozenTrial, seeds: Iterable[int]) -> StudySpec:
+    """Every parameter fixed to the best trial's true values, fresh seeds, purpose ``reeval``."""
+    params = dict(best.user_attrs.get("params", {}))
+    if not params and best.params:
+        raise ConfigError(f"trial {best.number} has no params attribute to re-evaluate")
+    fixed = {**spec.space.fixed, **{k: v for k, v in params.items() if k != "tau_fraction"}}
+    return dataclasses.replace(spec, space=SearchSpace((), fixed), seeds=tuple(seeds), sampler="random",
+                               pruner="none", purpose="reeval")
+
+
+def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SEEDS,
+                       methods: Iterable[str] = (*TABLE_METHODS, *ABLATION_METHODS[1:])) -> list[str]:
+    """Create (or find) the re-evaluation study of each tuning study's best trial.
+
+    Returns the names of those that still lack a finished trial.
+    """
+    from ..study.service import create_study
+
+    storage = open_storage(storage_url, heartbeat=False, create=False)
+    names = {s.study_name: s for s in storage.get_all_studies()}
+    seeds = tuple(seeds)
+    pending = []
+    for name, summary in sorted(names.items()):
+        raw = summary.user_attrs.get(SPEC_ATTR)
+        if raw is None:
+            continue
+        try:
+            spec = StudySpec.from_dict(raw)
+        except (ConfigError, KeyError, TypeError, ValueError):
+            continue  # collect() reports it
+        if spec.purpose != "tune" or spec.method not in set(methods):
+            continue
+        study = optuna.load_study(study_name=name, storage=storage)
+        best = _best(study)
+        if best is None:
+            continue
+        rname = reeval_name(name, best.number)
+        if rname not in names:
+            rstudy, _ = create_study(rname, reeval_spec(spec, best, seeds), storage_url=storage_url,
+                                     artifacts=study.user_attrs.get("acpstudy.artifacts"), build_expert=False)
+            rstudy.set_user_attr("acpstudy.reeval_of", {"study": name, "trial": best.number, "value": best.value})
+            for attr in (EXPERT_ATTR, "acpstudy.demonstrations"):
+                if attr in study.user_attrs:
+                    rstudy.set_user_attr(attr, study.user_attrs[attr])  # the same expert, no rebuild
+        else:
+            rstudy = optuna.load_study(study_name=rname, storage=storage)
+        if _best(rstudy) is None:
+            pending.append(rname)
+    return pending
+
+
+def reevaluate(storage_url: str | None, *, seeds: Iterable[int] = REEVAL_SEEDS, workers: int = 1,
+               cache_dir: Path | None = None, progress: bool = True) -> list[str]:
+    """Re-run every tuning study's best trial on fresh seeds, ``workers`` studies at a time.
+
+    Each pending re-evaluation runs as one ``acpstudy worker`` process (torch on one thread).
+    Returns the problems (worker failures) as lines.
+    """
+    from ..study.service import worker_command
+
+    pending = plan_reevaluations(storage_url, seeds)
+    problems: list[str] = []
+    if not pending:
+        return problems
+    env = {**os.environ, "ACPSTUDY_TORCH_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(pending), desc="re-evaluating best trials", unit="study")
+    queue = list(pending)
+    running: list[tuple[str, subprocess.Popen[bytes]]] = []
+    try:
+        while queue or running:
+            while queue and len(running) < workers:
+                name = queue.pop(0)
+                cmd = worker_command(name, storage_url, n_trials=1, cache_dir=cache_dir, artifacts=None, worker_index=0,
+                                     options=StorageOptions())
+                running.append((name, subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)))
+            time.sleep(0.5)
+            for name, proc in [r for r in running if r[1].poll() is not None]:
+                running.remove((name, proc))
+                if proc.returncode != 0:
+                    problems.append(f"re-evaluation {name}: worker exited with {proc.returncode}")
+                if bar is not None:
+                    bar.update(1)
+    except KeyboardInterrupt:
+        for _, p in running:
+            p.terminate()
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    return problems
+

@@ -1,0 +1,257 @@
+"""The paper's figures from collected results: one description, two renderers.
+
+Each figure is first described as a :class:`Figure` (title, axes, series with optional bands),
+then drawn by matplotlib (PNG and PDF files) and by plotly (stored in the study for
+optuna-dashboard). The data and the pictures cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..tasks import get_task
+from .collect import TABLE_METHODS, MethodResult, SweepResult
+from .table import AblationRow, Table
+
+__all__ = ["Figure", "Series", "ablation_figure", "learning_curves", "reduction_figure", "sweep_figure"]
+
+COLORS = {"np": "#7f7f7f", "ap": "#1f77b4", "pirl": "#2ca02c", "acp": "#d62728",
+          "acp-no-ext": "#ff7f0e", "acp-no-res": "#9467bd"}
+
+
+@dataclass(frozen=True)
+class Series:
+    label: str
+    x: tuple[float, ...]
+    y: tuple[float, ...]
+    low: tuple[float, ...] | None = None  #: band (mean - std, or CI)
+    high: tuple[float, ...] | None = None
+    color: str | None = None
+    marker: bool = False
+    highlight: int | None = None  #: index of a point to mark (the minimum of a sweep)
+
+
+@dataclass(frozen=True)
+class Figure:
+    slug: str  #: file stem and dashboard graph id
+    title: str
+    xlabel: str
+    ylabel: str
+    series: tuple[Series, ...]
+    kind: str = "line"  #: "line" or "bar" (bar: x are category indices, categories name them)
+    categories: tuple[str, ...] = ()
+    logx: bool = False
+    hlines: tuple[tuple[float, str], ...] = ()  #: (y, label)
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+
+def _name(task: str) -> str:
+    return task.split("-v")[0]
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() else "-" for c in text).strip("-").lower()
+
+
+# -- descriptions ----------------------------------------------------------------------------
+
+
+def _step_mean(curves: Sequence[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and std over seeds on the union of evaluation steps; a seed that stopped early
+    (it reached G_tar) keeps its last return."""
+    grid = np.unique(np.concatenate([np.asarray(c["steps"], float) for c in curves]))
+    rows = []
+    for c in curves:
+        steps, mean = np.asarray(c["steps"], float), np.asarray(c["mean"], float)
+        idx = np.searchsorted(steps, grid, side="right") - 1
+        rows.append(np.where(idx >= 0, mean[np.clip(idx, 0, None)], np.nan))
+    values = np.vstack(rows)
+    return grid, np.nanmean(values, axis=0), np.nanstd(values, axis=0)
+
+
+def learning_curves(task: str, results: dict[str, MethodResult | None]) -> Figure | None:
+    """Fig. 2: return over fine-tuning steps, mean ± std over seeds, one line per method."""
+    series = []
+    for method in TABLE_METHODS:
+        r = results.get(method)
+        if r is None or not r.curves:
+            continue
+        x, m, s = _step_mean(r.curves)
+        series.append(Series(f"{method.upper()} ({len(r.curves)} seeds)", tuple(x), tuple(m), tuple(m - s),
+                             tuple(m + s), COLORS[method]))
+    if not series:
+        return None
+    target = get_task(task).target_return if _known(task) else None
+    return Figure(f"curves-{_slug(_name(task))}", f"{_name(task)}: learning curves", "fine-tuning steps",
+                  "return (30 episodes)", tuple(series),
+                  hlines=((float(target), "G_tar"),) if target is not None else ())
+
+
+def _known(task: str) -> bool:
+    try:
+        get_task(task)
+    except Exception:  # a user's task with its own target: no line
+        return False
+    return True
+
+
+def reduction_figure(table: Table) -> Figure | None:
+    """Sample reduction of ACP per task against NP, AP and PIRL (with bootstrap CIs)."""
+    if not table.rows:
+        return None
+    cats = tuple(_name(r.task) for r in table.rows)
+    series = []
+    for x in ("np", "ap", "pirl"):
+        ys = [r.reductions[x] for r in table.rows]
+        if all(v is None for v in ys):
+            continue
+        lo = [r.reduction_cis[x][0] for r in table.rows]
+        hi = [r.reduction_cis[x][1] for r in table.rows]
+        series.append(Series(f"vs {x.upper()}", tuple(float(i) for i in range(len(cats))),
+                             tuple(math.nan if v is None else v for v in ys), tuple(lo), tuple(hi), COLORS[x]))
+    if not series:
+        return None
+    return Figure("reductions", "Sample reduction of ACP", "", "fewer environment steps (%)", tuple(series),
+                  kind="bar", categories=cats)
+
+
+def ablation_figure(rows: list[AblationRow]) -> Figure | None:
+    if not rows:
+        return None
+    cats = tuple(_name(r.task) for r in rows)
+    series = []
+    for label, attr in (("ACP", "acp"), ("no extended step limit", "no_ext"), ("no residual actor", "no_res")):
+        ys, lo, hi = [], [], []
+        for row in rows:
+            r = getattr(row, attr)
+            v = np.asarray(r.values("n_tot")) / 1000 if r is not None and r.reached else np.asarray([math.nan])
+            ys.append(float(v.mean()))
+            lo.append(float(v.mean() - v.std()))
+            hi.append(float(v.mean() + v.std()))
+        series.append(Series(label, tuple(float(i) for i in range(len(cats))), tuple(ys), tuple(lo), tuple(hi),
+                             COLORS[{"acp": "acp", "no_ext": "acp-no-ext", "no_res": "acp-no-res"}[attr]]))
+    return Figure("ablations", "ACP ablations", "", "n_tot (thousands of steps)", tuple(series), kind="bar",
+                  categories=cats)
+
+
+def _normalised(values: np.ndarray, task: str, target: float) -> np.ndarray:
+    """Return as a fraction of G_tar (positive targets), else of the way from random to G_tar."""
+    if target > 0:
+        return values / target
+    from ..experts import random_return
+
+    g_rand = random_return(get_task(task, target_return=target))
+    return (values - g_rand) / (target - g_rand)
+
+
+def sweep_figure(sweep: SweepResult) -> Figure:
+    """Fig. 3b (n_tot over n_rol) or Fig. 3a (BC return normalised to G_tar over n_exp, log axis)."""
+    x = np.asarray([v for v, _ in sweep.points], float)
+    if sweep.parameter == "n_exp":
+        per = [np.asarray([s["initial_return"] for s in recs if s.get("initial_return") is not None], float)
+               for _, recs in sweep.points]
+        per = [_normalised(p, sweep.task, sweep.target) for p in per]
+        ylabel, title = "BC return / G_tar", f"{_name(sweep.task)}: return after BC over n_exp"
+        hlines: tuple[tuple[float, str], ...] = ((1.0, "G_tar"), (0.65, "G_exp = 0.65 G_tar"))
+        highlight = None
+    else:
+        per = [np.asarray([s["value"] if "value" in s else s["n_tot"] for s in recs], float) / 1000
+               for _, recs in sweep.points]
+        ylabel, title = "n_tot (thousands of steps)", f"{_name(sweep.task)}: n_tot over {sweep.parameter}"
+        hlines = ()
+        means = [p.mean() if len(p) else math.inf for p in per]
+        highlight = int(np.argmin(means))
+    m = np.asarray([p.mean() if len(p) else math.nan for p in per])
+    s = np.asarray([p.std() if len(p) else math.nan for p in per])
+    seeds = sorted({len(p) for p in per})
+    series = Series(f"{sweep.method.upper()} (seeds per point: {'/'.join(map(str, seeds))})", tuple(x), tuple(m),
+                    tuple(m - s), tuple(m + s), COLORS.get(sweep.method), marker=True, highlight=highlight)
+    return Figure(f"sweep-{_slug(_name(sweep.task))}-{_slug(sweep.parameter)}", title, sweep.parameter, ylabel,
+                  (series,), logx=sweep.parameter == "n_exp" and bool((x > 0).all()), hlines=hlines)
+
+
+# -- renderers -------------------------------------------------------------------------------
+
+
+def save_matplotlib(fig: Figure, out_dir: Path) -> list[Path]:
+    """``<slug>.png`` and ``<slug>.pdf`` in ``out_dir``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    f, ax = plt.subplots(figsize=(6.4, 3.8), constrained_layout=True)
+    n = len(fig.series)
+    for i, s in enumerate(fig.series):
+        x, y = np.asarray(s.x), np.asarray(s.y)
+        if fig.kind == "bar":
+            width = 0.8 / n
+            pos = x - 0.4 + width * (i + 0.5)
+            err = None
+            if s.low is not None and s.high is not None:
+                lo, hi = np.asarray(s.low), np.asarray(s.high)
+                err = np.nan_to_num(np.vstack([y - lo, hi - y]), nan=0.0).clip(min=0)
+            ax.bar(pos, y, width, yerr=err, label=s.label, color=s.color, capsize=2)
+        else:
+            ax.plot(x, y, label=s.label, color=s.color, marker="o" if s.marker else None, ms=4)
+            if s.low is not None and s.high is not None:
+                ax.fill_between(x, s.low, s.high, color=s.color, alpha=0.2, lw=0)
+            if s.highlight is not None:
+                ax.plot([x[s.highlight]], [y[s.highlight]], marker="*", ms=14, color=s.color, ls="none")
+    for level, label in fig.hlines:
+        ax.axhline(level, ls="--", lw=1, color="k", alpha=0.6)
+        ax.annotate(label, (0.01, level), xycoords=("axes fraction", "data"), fontsize=7, va="bottom")
+    if fig.kind == "bar":
+        ax.set_xticks(range(len(fig.categories)), fig.categories, rotation=30, ha="right", fontsize=8)
+    if fig.logx:
+        ax.set_xscale("log")
+    ax.set(title=fig.title, xlabel=fig.xlabel, ylabel=fig.ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / f"{fig.slug}.png", out_dir / f"{fig.slug}.pdf"]
+    for p in paths:
+        tmp = p.with_name(f".{p.stem}.tmp{p.suffix}")
+        f.savefig(tmp, dpi=150)
+        tmp.replace(p)
+    plt.close(f)
+    return paths
+
+
+def to_plotly(fig: Figure) -> Any:
+    import plotly.graph_objects as go
+
+    g = go.Figure()
+    for s in fig.series:
+        x = [fig.categories[int(i)] for i in s.x] if fig.kind == "bar" else list(s.x)
+        y = [None if math.isnan(v) else v for v in s.y]
+        if fig.kind == "bar":
+            err = None
+            if s.low is not None and s.high is not None:
+                err = {"type": "data", "symmetric": False,
+                       "array": [None if math.isnan(h) or math.isnan(v) else h - v for h, v in zip(s.high, s.y)],
+                       "arrayminus": [None if math.isnan(lo) or math.isnan(v) else v - lo
+                                      for lo, v in zip(s.low, s.y)]}
+            g.add_bar(x=x, y=y, name=s.label, marker_color=s.color, error_y=err)
+            continue
+        if s.low is not None and s.high is not None:
+            g.add_scatter(x=x + x[::-1], y=list(s.high) + list(s.low)[::-1], fill="toself", line={"width": 0},
+                          fillcolor=s.color, opacity=0.2, showlegend=False, hoverinfo="skip", name=s.label)
+        g.add_scatter(x=x, y=y, name=s.label, mode="lines+markers" if s.marker else "lines",
+                      line={"color": s.color})
+        if s.highlight is not None:
+            g.add_scatter(x=[x[s.highlight]], y=[y[s.highlight]], mode="markers", name="minimum",
+                          marker={"symbol": "star", "size": 14, "color": s.color})
+    for y0, label in fig.hlines:
+        g.add_hline(y=y0, line_dash="dash", annotation_text=label)
+    g.update_layout(title=fig.title, xaxis_title=fig.xlabel, yaxis_title=fig.ylabel, barmode="group",
+                    template="plotly_white")
+    if fig.logx:
+        g.update_xaxes(type="log")
+    return g
