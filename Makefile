@@ -7,7 +7,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install main test lint bench clean
+.PHONY: install system-deps main test lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,12 +19,32 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The main job on the embedded default (SQLite, no server).
+# Debian packages the tests use where they exist: a headless browser for the dashboard test and
+# docker-compose to validate docker/compose.yaml. Installed when missing and apt-get can run (root);
+# otherwise those tests skip with the reason.
+SYSTEM_DEPS := chromium chromium-driver docker-compose
+system-deps:
+	@if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ] && \
+	   ! (command -v chromium && command -v chromedriver && command -v docker-compose) >/dev/null; then \
+	  echo "installing $(SYSTEM_DEPS) (apt-get)"; \
+	  (apt-get install -y -qq $(SYSTEM_DEPS) >/dev/null 2>&1 || \
+	   (apt-get update -qq && apt-get install -y -qq $(SYSTEM_DEPS) >/dev/null 2>&1)) || \
+	  echo "could not install $(SYSTEM_DEPS): the browser and compose tests will skip"; \
+	fi
+
+# The main job on the embedded default (SQLite, no server): a small study of each of the four
+# methods on InvertedPendulum-v5 (4 trials of 2 seeds, 2 workers), then Table I from the best
+# trials re-evaluated on 3 fresh seeds, the figures, and the command that opens the dashboard.
+# Running it again resumes the studies (they already hold 4 trials) and re-exports.
+MAIN_STORAGE := sqlite:///acpstudy.db
+MAIN_STUDY   := --task InvertedPendulum-v5 --storage $(MAIN_STORAGE) --workers 2 --n-trials 4 --seeds 2 --budget 30000
 main: install
-	$(BIN)/acpstudy run --task InvertedPendulum-v5 --method acp --seed 0
+	for method in np ap pirl acp; do $(BIN)/acpstudy study run $(MAIN_STUDY) --method $$method || exit 1; done
+	$(BIN)/acpstudy export --storage $(MAIN_STORAGE) --out acpstudy-report --workers 2
+	@echo "Browse the studies: $(BIN)/acpstudy dashboard --storage $(MAIN_STORAGE)   (then open http://127.0.0.1:8080)"
 
 # The whole test suite; PostgreSQL tests run when ACPSTUDY_TEST_POSTGRES_URL is set (.ci/run sets it).
-test: install
+test: install system-deps
 	$(BIN)/python -m pytest -q -ra
 
 lint: install

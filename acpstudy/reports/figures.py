@@ -89,7 +89,7 @@ def learning_curves(task: str, results: dict[str, MethodResult | None]) -> Figur
         return None
     target = get_task(task).target_return if _known(task) else None
     return Figure(f"curves-{_slug(_name(task))}", f"{_name(task)}: learning curves", "fine-tuning steps",
-                  "return (30 episodes)", tuple(series),
+                  "mean evaluation return", tuple(series),
                   hlines=((float(target), "G_tar"),) if target is not None else ())
 
 

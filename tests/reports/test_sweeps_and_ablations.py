@@ -1,0 +1,58 @@
+"""The rollout and expert-steps sweeps (one command each) and the ablation table, exported."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import optuna
+import pytest
+from optuna.trial import TrialState
+
+from acpstudy.cli import main
+
+from conftest import make_studies  # tests/reports/conftest.py
+
+QUICK = ["--seeds", "1", "--fix", "bc.epochs=20", "--fix", "critic.epochs=20", "--fix", "eval.every=256",
+         "--fix", "eval.episodes=5"]
+
+
+def test_rollout_and_expert_sweeps(tmp_path: Path, cache_dir: Path, ip_expert,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    url = f"sqlite:///{tmp_path / 'sweeps.db'}"
+    base = ["study", "sweep", "--task", "InvertedPendulum-v5", "--storage", url, "--cache-dir", str(cache_dir)]
+    assert main([*base, "--over", "n_rol", "--values", "0,400", "--budget", "2048", "--fix", "n_exp=300",
+                 *QUICK]) == 0
+    assert main([*base, "--over", "n_exp", "--values", "30,1000", *QUICK]) == 0
+    capsys.readouterr()
+    rol = optuna.load_study(study_name="InvertedPendulum-v5-sweep-n_rol", storage=url)
+    done = [t for t in rol.trials if t.state == TrialState.COMPLETE]
+    assert sorted(t.params["n_rol"] for t in done) == [0, 400]  # the whole grid, no more
+    spent = {t.params["n_rol"]: t.user_attrs["per_seed"][0]["n_rol"] for t in done}
+    assert spent[0] == 0 and spent[400] >= 400  # n_rol = 0: no critic pretraining; else whole episodes
+    assert main(["export", "--storage", url, "--out", str(tmp_path / "r"), "--no-reeval"]) == 0
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    sweeps = {s["parameter"]: s for s in json.loads((tmp_path / "r" / "sweeps.json").read_text())}
+    assert [p["value"] for p in sweeps["n_rol"]["points"]] == [0, 400]
+    assert [p["value"] for p in sweeps["n_exp"]["points"]] == [30, 1000]
+    returns = [p["per_seed"][0]["initial_return"] for p in sweeps["n_exp"]["points"]]
+    assert returns[1] > returns[0]  # BC on 1000 expert steps beats BC on 30
+    for name in ("sweep-invertedpendulum-n-rol", "sweep-invertedpendulum-n-exp"):
+        assert (tmp_path / "r" / "figures" / f"{name}.png").stat().st_size > 1000
+
+
+def test_ablation_table(storage_copy: str, tmp_path: Path, cache_dir: Path,
+                        capsys: pytest.CaptureFixture[str]) -> None:
+    make_studies(storage_copy, cache_dir, ("acp-no-ext",))
+    assert main(["export", "--storage", storage_copy, "--out", str(tmp_path / "r"), "--no-reeval"]) == 0
+    capsys.readouterr()
+    (row,) = csv.DictReader((tmp_path / "r" / "ablations.csv").open())
+    table = {r["env"]: r for r in csv.DictReader((tmp_path / "r" / "table1.csv").open())}["InvertedPendulum"]
+    assert row["acp_n_tot"] == table["acp_n_tot"] and row["no_ext_seeds"] == "2"
+    if row["acp_n_tot"] and row["no_ext_n_tot"]:
+        expect = 100 * (1 - float(row["acp_n_tot"]) / float(row["no_ext_n_tot"]))
+        assert float(row["gain_ext_percent"]) == pytest.approx(expect, rel=1e-4)
+    assert "no ext. step limit" in (tmp_path / "r" / "ablations.md").read_text()
+    assert (tmp_path / "r" / "figures" / "ablations.png").is_file()
