@@ -153,7 +153,7 @@ def speed(steps: int) -> dict[str, Any]:
             vec_us = 1e6 * (time.perf_counter() - t0) / vec.steps
         from stable_baselines3.common.vec_env import VecNormalize
 
-        eval_env: Any = DummyVecEnv([lambda: Monitor(make_env(env_id))])
+        eval_env: Any = DummyVecEnv([lambda env_id=env_id: Monitor(make_env(env_id))])
         if ppo.normalize_obs:
             eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
             eval_env.obs_rms = venv.obs_rms

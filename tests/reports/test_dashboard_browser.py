@@ -36,7 +36,8 @@ def _wait_http(url: str, proc: subprocess.Popen[str], timeout: float = 60.0) -> 
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise AssertionError(f"dashboard exited with {proc.returncode}: {proc.stdout.read() if proc.stdout else ''}")
+            output = proc.stdout.read() if proc.stdout else ""
+            raise AssertionError(f"dashboard exited with {proc.returncode}: {output}")
         try:
             with urllib.request.urlopen(url, timeout=2) as r:
                 if r.status == 200:

@@ -8,11 +8,10 @@ from pathlib import Path
 
 import optuna
 import pytest
+from conftest import make_studies  # tests/reports/conftest.py
 from optuna.trial import TrialState
 
 from acpstudy.cli import main
-
-from conftest import make_studies  # tests/reports/conftest.py
 
 QUICK = ["--seeds", "1", "--fix", "bc.epochs=20", "--fix", "critic.epochs=20", "--fix", "eval.every=256",
          "--fix", "eval.episodes=5"]
