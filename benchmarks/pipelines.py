@@ -11,9 +11,13 @@ Part 2 measures speed, one process alone on the machine:
 * evaluation: 30 episodes through the vectorised evaluator against SB3's ``evaluate_policy``,
   microseconds per environment step, with the same policy.
 
-Usage (the committed results came from exactly this):
+Every finished run is appended to ``<out>/<tag>_runs.jsonl`` at once; started again with the same
+arguments, the script runs only what that file lacks (so an interrupted run resumes).
 
-    .venv/bin/python benchmarks/pipelines.py --out benchmarks/results
+Usage (the committed results came from exactly this; ``budget=500000`` caps every run at half
+the default budget, five times the paper's NP on InvertedDoublePendulum, to bound the time):
+
+    .venv/bin/python benchmarks/pipelines.py --out benchmarks/results --set budget=500000
 """
 
 from __future__ import annotations
@@ -55,16 +59,31 @@ def _run_one(job: tuple[str, str, int, str, dict[str, Any]]) -> dict[str, Any]:
     return d
 
 
-def sample_efficiency(cache: str, workers: int, params: dict[str, Any]) -> list[dict[str, Any]]:
+def sample_efficiency(cache: str, workers: int, params: dict[str, Any], log: Path) -> list[dict[str, Any]]:
+    """All runs, each appended to ``log`` (JSON lines) as it finishes; runs already in ``log``
+    with the same task, method, seed and parameters are kept and not run again."""
     from acpstudy.experts import ExpertConfig, get_expert
     from acpstudy.tasks import get_task
 
     _init_worker()
+    done: dict[tuple[str, str, int], dict[str, Any]] = {}
+    if log.exists():
+        for line in log.read_text().splitlines():
+            r = json.loads(line)
+            if r.get("benchmark_params") == params:
+                done[(r["env_id"], r["method"], r["seed"])] = r
     for env_id in TASKS:  # build the experts first, one at a time
         get_expert(get_task(env_id), ExpertConfig(), cache_dir=cache, progress=False)
     jobs = [(env_id, m, s, cache, params) for env_id, n in TASKS.items() for m in METHODS for s in range(n)]
-    with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
-        return list(pool.imap(_run_one, jobs))
+    todo = [j for j in jobs if j[:3] not in done]
+    print(f"{len(jobs) - len(todo)} runs found in {log}, {len(todo)} to run", flush=True)
+    with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool, log.open("a") as f:
+        for r in pool.imap_unordered(_run_one, todo):
+            r["benchmark_params"] = params
+            f.write(json.dumps(r) + "\n")
+            f.flush()
+            done[(r["env_id"], r["method"], r["seed"])] = r
+    return [done[j[:3]] for j in jobs]
 
 
 def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -251,8 +270,7 @@ def main() -> int:
 
     params = dict(parse_assignment(p) for p in args.params)
     args.out.mkdir(parents=True, exist_ok=True)
-    runs = sample_efficiency(args.cache, args.workers, params)
-    (args.out / f"{args.tag}_runs.json").write_text(json.dumps(runs, indent=1))
+    runs = sample_efficiency(args.cache, args.workers, params, args.out / f"{args.tag}_runs.jsonl")
     summary = summarise(runs)
     speeds = None if args.skip_speed else speed(args.speed_steps)
     meta = {
