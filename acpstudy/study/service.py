@@ -224,11 +224,11 @@ def ensure_expert(
     return load_expert(local / "model.zip", task)
 
 
-def _study_demonstrations(study: optuna.Study, cache_dir: Path) -> Trajectories | None:
+def _study_demonstrations(study: optuna.Study, cache_dir: Path, store: Any) -> Trajectories | None:
+    """The study's own demonstrations file (``--demos`` at creation), from ``store``, or None."""
     attr = study.user_attrs.get(DEMOS_ATTR)
     if attr is None:
         return None
-    store = artifact_store(study.user_attrs.get("acpstudy.artifacts") or "acpstudy-artifacts")
     dest = cache_dir / "study-demos" / attr["artifact_id"] / attr["file"]
     with FileLock(str(dest) + ".lock"):
         if not dest.is_file():
@@ -312,7 +312,7 @@ def run_worker(
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     location = artifacts or study.user_attrs.get("acpstudy.artifacts") or default_artifact_location(storage_url)
     store = artifact_store(location)
-    demos = _study_demonstrations(study, cache)
+    demos = _study_demonstrations(study, cache, store)
     expert = None
     if spec.method != "np" and demos is None:
         expert = ensure_expert(study, spec, cache_dir=cache, artifacts=location)

@@ -112,3 +112,20 @@ def test_config_file_and_status(capsys: pytest.CaptureFixture[str], tmp_path: Pa
     assert "trials: complete 2" in out and "best: trial" in out and "n_fine" in out
     err = _cli_error(capsys, ["study", "status", "--study", "cgf", "--storage", url])
     assert "no study 'cgf'" in err and "did you mean cfg" in err
+
+
+def test_workers_read_the_study_demonstrations_from_their_own_artifact_store(
+    tmp_path: Path, quick_spec, cache_dir: Path, ip_demos
+) -> None:
+    """A study created with ``--demos`` on one machine, worked on from another that mounts the
+    artifact store elsewhere (``--artifacts``): the worker fetches the demonstrations there."""
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    demos = ip_demos.save(tmp_path / "demos.npz")
+    created_at = tmp_path / "store-on-creator"
+    create_study("demos", quick_spec(), storage_url=url, artifacts=str(created_at), demos_file=demos,
+                 build_expert=False, cache_dir=cache_dir)
+    mounted_at = created_at.rename(tmp_path / "store-on-worker")
+    report = run_worker("demos", url, n_trials=1, cache_dir=tmp_path / "worker-cache", artifacts=str(mounted_at))
+    trial = optuna.load_study(study_name="demos", storage=url).trials[0]
+    assert report.trials == 1 and trial.state is optuna.trial.TrialState.COMPLETE, trial.user_attrs.get("failure")
+    assert trial.user_attrs["per_seed"][0]["n_exp"] == 300  # the study's n_exp, taken from the given file
