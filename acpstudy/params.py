@@ -17,7 +17,9 @@ from .config import BCConfig, CriticConfig, EvalConfig, PPOConfig
 from .errors import ConfigError
 from .experts import ExpertConfig
 
-__all__ = ["PARAMETERS", "Parameter", "apply_params", "convert", "lookup", "make_config", "parse_assignment"]
+__all__ = [
+    "PARAMETERS", "Parameter", "apply_params", "convert", "lookup", "make_config", "parse_assignment", "read_param",
+]
 
 
 @dataclass(frozen=True)
@@ -148,6 +150,20 @@ def apply_params(config: Any, params: Mapping[str, Any]) -> Any:
         except TypeError as exc:  # pragma: no cover - names come from the dataclass fields
             raise ConfigError(str(exc)) from None
     return dataclasses.replace(config, **top)
+
+
+def read_param(config: Any, name: str) -> Any:
+    """The value of the named parameter in ``config`` (a ``PipelineConfig``); ``tau`` and
+    ``n_exp`` are the values in effect (the task's defaults where none is set)."""
+    lookup(name)
+    if name == "tau":
+        return config.tolerance
+    if name == "n_exp":
+        return config.expert_steps
+    if "." in name:
+        section, field = name.split(".", 1)
+        return getattr(config.ppo_config if section == "ppo" else getattr(config, section), field)
+    return getattr(config, name)
 
 
 def make_config(task: Any, method: Any, *, seed: int = 0, params: Mapping[str, Any] | None = None) -> Any:

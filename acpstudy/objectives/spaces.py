@@ -84,6 +84,31 @@ class Dimension:
             return 1.0 - trial.suggest_float(n, max(1.0 - self.high, 1e-12), 1.0 - self.low, log=True)
         return trial.suggest_categorical(n, list(self.choices))
 
+    def internal(self, value: Any, tau_bound: float | None = None) -> Any:
+        """The value Optuna would sample for the true ``value`` (the inverse of :meth:`suggest`),
+        clipped into this dimension's bounds (the zoo's ``ent_coef = 0`` becomes the log scale's
+        lowest value); None where there is no value, no such choice or, for τ, no bound."""
+        if value is None:
+            return None
+        if self.kind == "categorical":
+            return value if value in self.choices else None
+        if self.kind == "tau_fraction":
+            if not tau_bound:
+                return None
+            value = self._tidy(float(value) / tau_bound)
+        value = min(max(float(value), self.low), self.high)
+        if self.kind == "pow2":
+            return min(max(round(math.log2(value)), math.ceil(math.log2(self.low))), math.floor(math.log2(self.high)))
+        if self.kind == "one_minus_log":
+            return min(max(self._tidy(1.0 - value), max(1.0 - self.high, 1e-12)), 1.0 - self.low)  # as suggest()
+        if self.kind in ("int", "log_int"):
+            return min(max(round(value), math.ceil(self.low)), math.floor(self.high))
+        return value
+
+    @staticmethod
+    def _tidy(x: float) -> float:
+        return float(f"{x:.12g}")  # 1 - 0.999 is 0.0010000000000000009
+
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"name": self.name, "kind": self.kind}
         if self.kind == "categorical":
@@ -196,6 +221,15 @@ class SearchSpace:
         """Named parameter values for one trial (fixed ones included, tau resolved later)."""
         values = {d.name: d.suggest(trial) for d in self.dimensions}
         return {**self.fixed, **values}
+
+    def internal_point(self, values: Mapping[str, Any], tau_bound: float | None = None) -> dict[str, Any]:
+        """``values`` (true values by parameter name) as Optuna parameters of this space, for
+        ``Study.enqueue_trial``; dimensions without a value are left out (the sampler fills them in)."""
+        out = {}
+        for d in self.dimensions:
+            if d.name in values and (v := d.internal(values[d.name], tau_bound)) is not None:
+                out[d.optuna_name] = v
+        return out
 
     @property
     def grid(self) -> dict[str, list[Any]]:

@@ -65,6 +65,7 @@ def _config_file(path: Path | None) -> dict[str, Any]:
         "range",
         "grid",
         "expert",
+        "default_trial",
     }
     unknown = sorted(set(data) - known)
     if unknown:
@@ -124,6 +125,7 @@ def spec_from_args(args: argparse.Namespace) -> Any:
         r_max=r_max,
         expert=expert,
         purpose="sweep" if over is not None else "tune",
+        default_trial=not getattr(args, "no_default_trial", False) and bool(cfg.get("default_trial", True)),
     )
 
 
@@ -291,6 +293,11 @@ def _add_spec_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
     )
     p.add_argument("--sampler", help="tpe (default), random, qmc, gp, cmaes or grid")
     p.add_argument("--pruner", help="none (default), median, halving or hyperband")
+    p.add_argument(
+        "--no-default-trial",
+        action="store_true",
+        help="do not start the search with the default configuration (zoo hyperparameters, Table I's n_exp)",
+    )
     p.add_argument("--seeds", type=_positive_int, help="seeds per trial (default: 3, as in the paper)")
     p.add_argument("--seed-base", type=int, help="first seed (default: 0)")
     p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="fix a parameter (repeatable)")

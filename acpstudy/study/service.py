@@ -136,6 +136,9 @@ def create_study(
     study.set_user_attr("acpstudy.task", task.to_dict())
     location = artifacts or default_artifact_location(storage_url)
     study.set_user_attr("acpstudy.artifacts", location)
+    if spec.default_trial and spec.sampler != "grid" and spec.space.dimensions:
+        # a search starts from what is known to work: the defaults are trial 0
+        study.enqueue_trial(spec.default_point(), user_attrs={"origin": "default configuration"})
     store = artifact_store(location)
     if demos is not None:
         _store_file_artifact(study, store, Path(demos_file), DEMOS_ATTR)  # type: ignore[arg-type]

@@ -46,6 +46,7 @@ class StudySpec:
     expert: dict[str, Any] = field(default_factory=dict)  #: ExpertConfig fields
     direction: str = "minimize"
     purpose: str = "tune"  #: "tune", "sweep" or "reeval" (re-evaluation of a best trial)
+    default_trial: bool = True  #: the first trial is the default configuration (grid samplers: never)
 
     def __post_init__(self) -> None:
         if self.method not in METHOD_VARIANTS:
@@ -77,6 +78,20 @@ class StudySpec:
         method, switches = METHOD_VARIANTS[self.method]
         fixed = {k: v for k, v in self.space.fixed.items() if k != "tau_fraction"}
         make_config(self.task_spec(), method, params={"budget": self.budget, **fixed, **switches})
+
+    def default_point(self) -> dict[str, Any]:
+        """The pipeline's default configuration (the zoo's hyperparameters, Table I's n_exp, the
+        task's τ, with the fixed values applied) as Optuna parameters of the searched space."""
+        from ..objectives import METHOD_VARIANTS
+        from ..params import make_config, read_param
+
+        method, switches = METHOD_VARIANTS[self.method]
+        fixed = {k: v for k, v in self.space.fixed.items() if k != "tau_fraction"}
+        config = make_config(self.task_spec(), method, params={"budget": self.budget, **fixed, **switches})
+        values = {d.name: read_param(config, d.name) for d in self.space.dimensions}
+        r_max, gamma = config.task.r_max, float(values.get("ppo.gamma", config.ppo_config.gamma))
+        tau_bound = r_max / (1.0 - gamma) if r_max is not None else None
+        return self.space.internal_point(values, tau_bound)
 
     def task_spec(self) -> TaskSpec:
         return get_task(self.task, target_return=self.target, r_max=self.r_max)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import optuna
@@ -129,3 +130,50 @@ def test_workers_read_the_study_demonstrations_from_their_own_artifact_store(
     trial = optuna.load_study(study_name="demos", storage=url).trials[0]
     assert report.trials == 1 and trial.state is optuna.trial.TrialState.COMPLETE, trial.user_attrs.get("failure")
     assert trial.user_attrs["per_seed"][0]["n_exp"] == 300  # the study's n_exp, taken from the given file
+
+
+@pytest.mark.parametrize("method", ["acp", "pirl", "np"])
+@pytest.mark.parametrize("env_id", ["InvertedPendulum-v5", "InvertedDoublePendulum-v5"])
+def test_the_first_trial_runs_the_default_configuration(tmp_path: Path, method: str, env_id: str) -> None:
+    """A new study's trial 0 is the pipeline's default (the zoo's PPO hyperparameters, Table I's
+    n_exp, the task's τ): every reparametrised dimension maps back to its true default value."""
+    from acpstudy.objectives import METHOD_VARIANTS, Objective, search_space
+    from acpstudy.objectives.objective import resolve_tau
+    from acpstudy.params import make_config
+    from acpstudy.tasks import get_task
+
+    task = get_task(env_id)
+    spec = StudySpec(task=env_id, method=method, space=search_space(method, task), budget=50_000)
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    study, _ = create_study("d", spec, storage_url=url, build_expert=False)
+    trial = study.ask()
+    assert trial.number == 0 and trial.user_attrs["origin"] == "default configuration"
+    objective = Objective(
+        task=task, method=method, seeds=(0,), budget=spec.budget, space=spec.space, cache_dir=tmp_path
+    )
+    params = resolve_tau(spec.space.sample(trial), task, spec.space)
+    base, switches = METHOD_VARIANTS[method]
+    default = make_config(task, base, params={"budget": spec.budget, **switches}).to_dict()
+    ran = objective.config_for(params, seed=0).to_dict()
+    assert _close(ran, default)
+    # the second trial is the sampler's
+    assert study.ask().number == 1 and "origin" not in study.trials[1].user_attrs
+
+
+def _close(a: object, b: object) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        assert a.keys() == b.keys()
+        return all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, float) or isinstance(b, float):
+        assert a == pytest.approx(b, rel=1e-9), (a, b)
+        return True
+    assert a == b, (a, b)
+    return True
+
+
+def test_no_default_trial_and_grid_studies_start_with_the_sampler(tmp_path: Path, quick_spec) -> None:
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    study, _ = create_study("off", replace(quick_spec(), default_trial=False), storage_url=url, build_expert=False)
+    assert study.trials == []
+    study, _ = create_study("on", quick_spec(), storage_url=url, build_expert=False)
+    assert [t.state.name for t in study.trials] == ["WAITING"]
