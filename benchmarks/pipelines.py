@@ -217,7 +217,11 @@ def render(summary: dict[str, Any], speeds: dict[str, Any] | None, meta: dict[st
         "## Sample efficiency (n_tot, environment steps to reach G_tar)",
         "",
         "Default configuration: the zoo's PPO hyperparameters, Table I's n_exp, n_rol = 1000, 30-episode "
-        "evaluation every 1000 steps, budget 1e6. n_tot counts every step taken for data or training.",
+        f"evaluation every 1000 steps, budget {int(meta['params'].get('budget', 1_000_000)):,} fine-tuning steps"
+        + (f"; also set: {', '.join(f'{k}={v}' for k, v in meta['params'].items() if k != 'budget')}"
+           if set(meta["params"]) - {"budget"} else "")
+        + ". n_tot counts every step taken for data or training; a seed that does not reach G_tar counts "
+        "n_exp + n_rol + the budget (the study objective's rule).",
         "",
         "| task | method | seeds (reached) | mean ± std | median | min - max | mean n_exp / n_rol / n_fine | paper |",
         "|---|---|---|---|---|---|---|---|",
@@ -263,7 +267,12 @@ def main() -> int:
     parser.add_argument("--set", dest="params", action="append", default=[], metavar="NAME=VALUE")
     parser.add_argument("--skip-speed", action="store_true")
     parser.add_argument("--tag", default="pipelines", help="file name stem of the results")
+    parser.add_argument("--render-only", action="store_true", help="rewrite <tag>.md from <tag>.json")
     args = parser.parse_args()
+    if args.render_only:
+        stored = json.loads((args.out / f"{args.tag}.json").read_text())
+        (args.out / f"{args.tag}.md").write_text(render(stored["summary"], stored["speed"], stored["meta"]))
+        return 0
 
     from acpstudy.params import parse_assignment
     from acpstudy.provenance import git_revision, package_versions
