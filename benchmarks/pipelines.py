@@ -11,7 +11,8 @@ Part 2 measures speed, one process alone on the machine:
 * evaluation: 30 episodes through the vectorised evaluator against SB3's ``evaluate_policy``,
   microseconds per environment step, with the same policy.
 
-Every finished run is appended to ``<out>/<tag>_runs.jsonl`` at once; started again with the same
+The "Reading" section of the committed ``pipelines.md`` is written by hand from the runs and is
+not regenerated. Every finished run is appended to ``<out>/<tag>_runs.jsonl`` at once; started again with the same
 arguments, the script runs only what that file lacks (so an interrupted run resumes).
 
 Usage (the committed results came from exactly this; ``budget=500000`` caps every run at half
