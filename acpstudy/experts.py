@@ -42,7 +42,7 @@ from .envs import make_env, make_vec_env
 from .errors import ConfigError, ExpertError
 from .evaluation import Evaluation, VectorEvaluator
 from .provenance import package_versions
-from .seeding import stage_seed
+from .seeding import stage_seed, torch_threads, training_threads
 from .tasks import TaskSpec
 from .zoo import normalize_flags, parse_expression, schedule_value, zoo_entry
 
@@ -295,6 +295,7 @@ class _StopAtTarget(BaseCallback):
         return not self.reached
 
 
+@torch_threads()
 def train_expert(
     task: TaskSpec, config: ExpertConfig = ExpertConfig(), *, progress: bool = False, target: float | None = None
 ) -> Expert:
@@ -389,6 +390,7 @@ def _cache_key(task: TaskSpec, config: ExpertConfig) -> str:
         str(config.eval_episodes),
         recipe.fingerprint(),
         package_versions()["stable-baselines3"],
+        f"torch-threads{training_threads()}",  # the thread count changes the trained weights
     ]
     digest = hashlib.sha256("|".join(parts).encode()).hexdigest()[:10]
     return f"{task.env_id}/{algo}-c{config.fraction:g}-seed{config.seed}-{digest}"

@@ -41,7 +41,7 @@ from .normalization import Normalizer, observation_statistics, return_statistics
 from .policies import build_policy, policy_spec
 from .pretraining import FitReport, behavioural_cloning, critic_targets, pretrain_critic, rollout_policy
 from .provenance import collect_provenance
-from .seeding import stage_seeds
+from .seeding import stage_seeds, torch_threads
 from .tasks import TaskSpec
 
 __all__ = ["Method", "PipelineConfig", "PipelineResult", "default_cache_dir", "run_pipeline"]
@@ -226,6 +226,7 @@ def _check_demonstrations(demos: Trajectories, task: TaskSpec, obs_dim: int, act
         )
 
 
+@torch_threads()
 def run_pipeline(
     config: PipelineConfig,
     *,

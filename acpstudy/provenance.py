@@ -10,6 +10,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from .seeding import training_threads
+
 __all__ = ["Provenance", "collect_provenance", "git_revision", "package_versions"]
 
 _PACKAGES = (
@@ -74,6 +76,7 @@ class Provenance:
     git_revision: str
     host: str
     platform: str
+    torch_threads: int = 1  #: threads of training runs (results depend on it)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -85,4 +88,5 @@ def collect_provenance() -> Provenance:
         git_revision=git_revision(),
         host=platform.node(),
         platform=platform.platform(),
+        torch_threads=training_threads(),
     )

@@ -8,11 +8,14 @@ same seed are the same run until the expert stops").
 
 from __future__ import annotations
 
+import contextlib
+import os
 import zlib
+from typing import Any
 
 import numpy as np
 
-__all__ = ["STAGES", "stage_seed", "stage_seeds"]
+__all__ = ["STAGES", "stage_seed", "stage_seeds", "torch_threads", "training_threads"]
 
 STAGES = ("demonstrations", "bc", "rollouts", "critic", "finetune", "evaluation")
 
@@ -28,3 +31,30 @@ def stage_seed(seed: int, stage: str) -> int:
 def stage_seeds(seed: int) -> dict[str, int]:
     """The seed of every stage for run seed ``seed``."""
     return {stage: stage_seed(seed, stage) for stage in STAGES}
+
+
+def training_threads() -> int:
+    """Torch threads of every training run: ``$ACPSTUDY_TORCH_THREADS``, else 1."""
+    return int(os.environ.get("ACPSTUDY_TORCH_THREADS", "1"))
+
+
+class torch_threads(contextlib.ContextDecorator):
+    """Run the body (or the decorated function) with torch on :func:`training_threads` threads,
+    restoring the caller's count after.
+
+    The thread count changes the order of floating-point sums and with it every result: an expert
+    trained on 2 threads is not the one trained on 1 from the same seed. Fixing it makes a run
+    depend on its seed alone, whether the CLI, a worker or a library caller starts it.
+    """
+
+    def __enter__(self) -> torch_threads:
+        import torch
+
+        self._before = torch.get_num_threads()
+        torch.set_num_threads(training_threads())
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        import torch
+
+        torch.set_num_threads(self._before)

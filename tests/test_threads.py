@@ -1,0 +1,35 @@
+"""A run depends on its seed, not on the caller's torch thread count."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from acpstudy.experts import ExpertConfig, train_expert
+from acpstudy.seeding import torch_threads
+from acpstudy.tasks import get_task
+
+
+def _weights(threads: int) -> list[torch.Tensor]:
+    torch.set_num_threads(threads)
+    expert = train_expert(get_task("InvertedPendulum-v5"), ExpertConfig(seed=3, budget=4096), target=1e9)
+    assert torch.get_num_threads() == threads  # the caller's count is restored
+    return [p.detach().clone() for p in expert.model.policy.parameters()]
+
+
+def test_an_expert_is_the_same_whatever_the_callers_thread_count() -> None:
+    before = torch.get_num_threads()
+    try:
+        one, two = _weights(1), _weights(2)
+    finally:
+        torch.set_num_threads(before)
+    assert all(torch.equal(a, b) for a, b in zip(one, two, strict=True))
+
+
+def test_torch_threads_follows_the_environment(monkeypatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("ACPSTUDY_TORCH_THREADS", "2")
+    torch.set_num_threads(1)
+    with torch_threads():
+        assert torch.get_num_threads() == 2
+    assert torch.get_num_threads() == 1
