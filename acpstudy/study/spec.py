@@ -72,22 +72,23 @@ class StudySpec:
 
     def _check_fixed_values(self) -> None:
         """The fixed values must make a valid pipeline with the task's defaults for the rest."""
+        self.default_config()
+
+    def default_config(self) -> Any:
+        """The ``PipelineConfig`` of the defaults with the fixed values applied (seed 0)."""
         from ..objectives import METHOD_VARIANTS
         from ..params import make_config
 
         method, switches = METHOD_VARIANTS[self.method]
         fixed = {k: v for k, v in self.space.fixed.items() if k != "tau_fraction"}
-        make_config(self.task_spec(), method, params={"budget": self.budget, **fixed, **switches})
+        return make_config(self.task_spec(), method, params={"budget": self.budget, **fixed, **switches})
 
     def default_point(self) -> dict[str, Any]:
         """The pipeline's default configuration (the zoo's hyperparameters, Table I's n_exp, the
         task's τ, with the fixed values applied) as Optuna parameters of the searched space."""
-        from ..objectives import METHOD_VARIANTS
-        from ..params import make_config, read_param
+        from ..params import read_param
 
-        method, switches = METHOD_VARIANTS[self.method]
-        fixed = {k: v for k, v in self.space.fixed.items() if k != "tau_fraction"}
-        config = make_config(self.task_spec(), method, params={"budget": self.budget, **fixed, **switches})
+        config = self.default_config()
         values = {d.name: read_param(config, d.name) for d in self.space.dimensions}
         r_max, gamma = config.task.r_max, float(values.get("ppo.gamma", config.ppo_config.gamma))
         tau_bound = r_max / (1.0 - gamma) if r_max is not None else None
