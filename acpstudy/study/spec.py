@@ -177,7 +177,10 @@ def _hyperband(spec: StudySpec) -> optuna.pruners.BasePruner:
 
 PRUNERS: dict[str, PrunerFactory] = {
     "none": lambda spec: optuna.pruners.NopPruner(),
-    "median": lambda spec: optuna.pruners.MedianPruner(**{"n_startup_trials": 5, **spec.pruner_options}),
+    # no pruning on the first five evaluations: the first (step 0) is the untrained or just pretrained policy
+    "median": lambda spec: optuna.pruners.MedianPruner(
+        **{"n_startup_trials": 5, "n_warmup_steps": 5 * spec.eval_every, **spec.pruner_options}
+    ),
     "halving": lambda spec: optuna.pruners.SuccessiveHalvingPruner(
         **{"min_resource": spec.eval_every, "reduction_factor": 3, **spec.pruner_options}
     ),

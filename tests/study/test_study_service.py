@@ -177,3 +177,22 @@ def test_no_default_trial_and_grid_studies_start_with_the_sampler(tmp_path: Path
     assert study.trials == []
     study, _ = create_study("on", quick_spec(), storage_url=url, build_expert=False)
     assert [t.state.name for t in study.trials] == ["WAITING"]
+
+
+def test_the_median_pruner_waits_for_five_evaluations(quick_spec) -> None:
+    """Step 0 evaluates the untrained (NP) or just pretrained policy: no verdict on a trial there."""
+    from acpstudy.study import make_pruner
+
+    spec = replace(quick_spec(), pruner="median")
+    study = optuna.create_study(pruner=make_pruner(spec))
+    for _ in range(5):  # five finished trials that were far ahead (G_tar - return = 0)
+        t = study.ask()
+        for step in range(0, 10 * spec.eval_every, spec.eval_every):
+            t.report(0.0, step)
+        study.tell(t, 1000.0)
+    behind = study.ask()
+    for step in range(0, 5 * spec.eval_every, spec.eval_every):
+        behind.report(900.0, step)
+        assert not behind.should_prune(), step
+    behind.report(900.0, 5 * spec.eval_every)
+    assert behind.should_prune()
