@@ -469,17 +469,18 @@ def run_workers(
 
         bar = tqdm(total=total, desc=f"{study_name} trials", unit="trial", leave=True)
     try:
-        while any(p.poll() is None for p in procs):
-            if bar is not None:
-                c = _counts(study)
-                bar.n = min(total or 0, c[TrialState.COMPLETE] + c[TrialState.PRUNED])
-                bar.set_postfix(running=c[TrialState.RUNNING], failed=c[TrialState.FAIL])
-                bar.refresh()
-            time.sleep(1.0)
+        with _sigterm_as_interrupt():  # a SIGTERM to `study run` stops its workers too, not orphans them
+            while any(p.poll() is None for p in procs):
+                if bar is not None:
+                    c = _counts(study)
+                    bar.n = min(total or 0, c[TrialState.COMPLETE] + c[TrialState.PRUNED])
+                    bar.set_postfix(running=c[TrialState.RUNNING], failed=c[TrialState.FAIL])
+                    bar.refresh()
+                time.sleep(1.0)
     except KeyboardInterrupt:
         for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
+            if p.poll() is None:  # SIGTERM, not SIGINT: a worker started from a background job ignores SIGINT
+                p.send_signal(signal.SIGTERM)
         for p in procs:
             p.wait(timeout=300)
     finally:

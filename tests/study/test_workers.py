@@ -65,8 +65,11 @@ def test_a_killed_worker_leaves_no_trial_running(tmp_path: Path, quick_spec, cac
     # NP does not reach G_tar within 4096 steps (it needs ~10k): every trial runs its whole budget,
     # several seconds, long enough to kill
     create_study("kill", quick_spec(budget=4096, method="np"), storage_url=url, cache_dir=cache_dir)
-    victim, survivor = _spawn("kill", url, 3, cache_dir, 0), _spawn("kill", url, 3, cache_dir, 1)
-    _wait_running("kill", url, 2)
+    # the survivor starts once the victim is mid-trial: waiting for two trials RUNNING at once raced
+    # (on a loaded machine one worker finished every trial before the other had imported torch)
+    victim = _spawn("kill", url, 3, cache_dir, 0)
+    _wait_running("kill", url, 1)
+    survivor = _spawn("kill", url, 3, cache_dir, 1)
     time.sleep(1.0)
     victim.send_signal(signal.SIGKILL)
     victim.wait(timeout=30)
@@ -128,3 +131,22 @@ def test_study_run_with_two_workers(tmp_path: Path, cache_dir: Path, ip_expert, 
                            "sqlite:///acpstudy.db", "-f", "json"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert len(json.loads(proc.stdout)) == 4
+
+
+def test_sigterm_to_study_run_stops_its_workers(tmp_path: Path, quick_spec, cache_dir: Path, ip_expert) -> None:
+    url = f"sqlite:///{tmp_path / 'run.db'}"
+    # G_tar out of reach: every trial runs its whole budget (NP needs no expert)
+    create_study("run", quick_spec(budget=16384, method="np", target=1e9), storage_url=url, cache_dir=cache_dir)
+    cmd = [sys.executable, "-m", "acpstudy", "study", "run", "--study", "run", "--task", "InvertedPendulum-v5",
+           "--method", "np", "--storage", url, "--workers", "2", "--n-trials", "4", "--cache-dir", str(cache_dir)]
+    parent = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              env={**os.environ, "ACPSTUDY_TORCH_THREADS": "1"}, start_new_session=True)
+    _wait_running("run", url, 1)
+    time.sleep(1.0)
+    parent.send_signal(signal.SIGTERM)  # to the parent alone, as `kill PID` or a service manager does
+    out = parent.communicate(timeout=120)[0]
+    assert parent.returncode != 0, out
+    states = _states("run", url)  # the workers were stopped: their trials failed and were re-enqueued
+    assert "RUNNING" not in states and states.get("FAIL", 0) >= 1 and states.get("WAITING", 0) >= 1, (states, out)
+    alive = subprocess.run(["pgrep", "-s", str(parent.pid)], capture_output=True, text=True).stdout.split()
+    assert alive == [], f"orphaned workers {alive}"
