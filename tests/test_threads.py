@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 
 from acpstudy.experts import ExpertConfig, train_expert
@@ -27,7 +25,7 @@ def test_an_expert_is_the_same_whatever_the_callers_thread_count() -> None:
     assert all(torch.equal(a, b) for a, b in zip(one, two, strict=True))
 
 
-def test_torch_threads_follows_the_environment(monkeypatch, tmp_path: Path) -> None:
+def test_torch_threads_follows_the_environment(monkeypatch) -> None:
     monkeypatch.setenv("ACPSTUDY_TORCH_THREADS", "2")
     torch.set_num_threads(1)
     with torch_threads():
