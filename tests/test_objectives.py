@@ -41,6 +41,16 @@ def test_fixing_and_bounds(ip_task: TaskSpec) -> None:
         search_space("np", ip_task, ranges={"n_rol": (1, 10)})
 
 
+def test_searching_a_few_dimensions_leaves_the_rest_at_their_defaults(ip_task: TaskSpec) -> None:
+    space = search_space("acp", ip_task, only=("ppo.learning_rate", "n_rol"), ranges={"n_rol": (200, 400)})
+    assert [d.name for d in space.dimensions] == ["ppo.learning_rate", "n_rol"]
+    assert next(d for d in space.dimensions if d.name == "n_rol").high == 400
+    trial = optuna.create_study().ask()
+    assert set(space.sample(trial)) == {"ppo.learning_rate", "n_rol"}  # n_exp etc.: the defaults
+    with pytest.raises(ConfigError, match="--search n_rol: not a searched dimension of np"):
+        search_space("np", ip_task, only=("ppo.learning_rate", "n_rol"))
+
+
 def test_reparametrised_sampling_records_true_values(ip_task: TaskSpec) -> None:
     space = search_space("acp", ip_task)
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))

@@ -252,11 +252,14 @@ def search_space(
     ranges: Mapping[str, tuple[float, float]] | None = None,
     grid: Mapping[str, list[Any]] | None = None,
     groups: tuple[str, ...] | None = None,
+    only: tuple[str, ...] | None = None,
 ) -> SearchSpace:
     """The space of ``method``'s objective on ``task``.
 
     ``fixed`` removes dimensions (any pipeline parameter may be fixed, searched or not);
-    ``ranges`` replaces bounds; ``grid`` turns dimensions into categorical ones (for sweeps).
+    ``ranges`` replaces bounds; ``grid`` turns dimensions into categorical ones (for sweeps);
+    ``only`` keeps just the named dimensions, every other parameter at its default (the zoo's
+    hyperparameters, Table I's ``n_exp``): a few trials search a small space better.
     Raises :class:`ConfigError` for unknown names or bad bounds.
     """
     if method not in METHOD_GROUPS:
@@ -266,6 +269,11 @@ def search_space(
     if unknown:
         raise ConfigError(f"unknown search-space group(s) {', '.join(unknown)}; registered: {', '.join(GROUPS)}")
     dims = {d.name: d for g in names for d in GROUPS[g](task)}
+    if only is not None:
+        if outside := [name for name in only if name not in dims]:
+            searched = ", ".join(dims)
+            raise ConfigError(f"--search {', '.join(outside)}: not a searched dimension of {method} ({searched})")
+        dims = {name: d for name, d in dims.items() if name in only}
     fixed = {name: convert(lookup(name), value) for name, value in (fixed or {}).items()}
     for name, (low, high) in (ranges or {}).items():
         if name not in dims:

@@ -64,6 +64,7 @@ def _config_file(path: Path | None) -> dict[str, Any]:
         "fix",
         "range",
         "grid",
+        "search",
         "expert",
         "default_trial",
     }
@@ -100,10 +101,12 @@ def spec_from_args(args: argparse.Namespace) -> Any:
     grid = {name: list(v) for name, v in (cfg.get("grid") or {}).items()}
     grid.update({name: v.split(",") for name, v in _assignments(args.grid, "--grid").items()})
     groups = None
+    search = getattr(args, "search", None) or cfg.get("search")
+    only = tuple(n.strip() for n in (search.split(",") if isinstance(search, str) else search)) if search else None
     if over is not None:  # a sweep: one gridded parameter, every other one at its default
         raw = args.values or ",".join(map(str, SWEEP_VALUES[over]))
         grid, groups = {over: raw.split(",")}, ()
-    space = search_space(method, task, fixed=fixed, ranges=ranges, grid=grid, groups=groups)
+    space = search_space(method, task, fixed=fixed, ranges=ranges, grid=grid, groups=groups, only=only)
     seeds_value = args.seeds if args.seeds is not None else cfg.get("seeds", 3)
     base = args.seed_base if args.seed_base is not None else int(cfg.get("seed_base", 0))
     seeds = tuple(seeds_value) if isinstance(seeds_value, list) else tuple(range(base, base + int(seeds_value)))
@@ -302,6 +305,11 @@ def _add_spec_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
     p.add_argument("--seed-base", type=int, help="first seed (default: 0)")
     p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="fix a parameter (repeatable)")
     p.add_argument("--range", action="append", default=[], metavar="NAME=LOW:HIGH", help="new bounds (repeatable)")
+    p.add_argument(
+        "--search",
+        metavar="NAME,NAME,...",
+        help="search only these dimensions, every other parameter at its default (zoo, Table I)",
+    )
     p.add_argument(
         "--grid",
         action="append",

@@ -58,6 +58,7 @@ def _cli_error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
     (["--range", "ppo.learning_rate=abc"], "expected LOW:HIGH"),
     (["--fix", "bc.epochz=3"], "unknown parameter 'bc.epochz'"),
     (["--method", "acp", "--fix", "tau=5000"], "tau"),
+    (["--method", "np", "--search", "ppo.learning_rate,n_rol"], "--search n_rol: not a searched dimension of np"),
 ])
 def test_bad_study_input_writes_nothing(capsys: pytest.CaptureFixture[str], tmp_path: Path, extra: list[str],
                                         message: str) -> None:
