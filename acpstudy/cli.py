@@ -210,6 +210,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
         cache_dir=args.cache_dir,
         dashboard=not args.no_dashboard,
         progress=sys.stderr.isatty(),
+        tasks=args.tasks,
     )
     print(to_markdown(report.table), end="")
     for problem in report.problems:
@@ -260,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--reeval-seeds", type=_positive_int, default=3,
                      help="fresh seeds of each best trial's re-evaluation (default: 3, seeds 1000, 1001, ...)")
     exp.add_argument("--no-reeval", action="store_true", help="use stored re-evaluations only, run none")
+    exp.add_argument("--task", action="append", dest="tasks", metavar="TASK",
+                     help="only this task's studies: re-evaluate and report just these (repeatable; default: all)")
     exp.add_argument("--workers", type=_positive_int, default=1, help="re-evaluations run at once (default: 1)")
     exp.add_argument("--cache-dir", type=Path, help="expert cache (default: $ACPSTUDY_CACHE or ~/.cache/acpstudy)")
     exp.add_argument("--no-dashboard", action="store_true", help="do not write the note and figures into the studies")

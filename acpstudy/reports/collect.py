@@ -132,8 +132,9 @@ def reeval_name(study: str, trial: int) -> str:
     return f"{study}.reeval-t{trial}"
 
 
-def collect(storage_url: str | None) -> Collection:
-    """Every usable result in the storage; problems are recorded, never raised."""
+def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Collection:
+    """Every usable result in the storage (of ``tasks`` only, if given); problems are recorded,
+    never raised."""
     storage = open_storage(storage_url, heartbeat=False, create=False)
     out = Collection(storage=redact(storage_url or "sqlite:///acpstudy.db"))
     summaries = storage.get_all_studies()
@@ -149,6 +150,13 @@ def collect(storage_url: str | None) -> Collection:
             specs[s.study_name] = StudySpec.from_dict(raw)
         except (ConfigError, KeyError, TypeError, ValueError) as exc:
             out.problems.append(f"study {s.study_name}: unreadable {SPEC_ATTR} attribute ({exc}); skipped")
+    if tasks is not None:
+        wanted = set(tasks)
+        present = sorted({spec.task for spec in specs.values()})
+        specs = {name: spec for name, spec in specs.items() if spec.task in wanted}
+        if not specs:
+            out.problems.append(f"no studies of {', '.join(sorted(wanted))} in {out.storage} "
+                                f"(its tasks: {', '.join(present) or 'none'})")
     out.studies = specs
     if not specs:
         out.problems.append(f"no acpstudy studies in {out.storage}")
@@ -243,8 +251,10 @@ def reeval_spec(spec: StudySpec, best: FrozenTrial, seeds: Iterable[int]) -> Stu
 
 
 def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SEEDS,
-                       methods: Iterable[str] = (*TABLE_METHODS, *ABLATION_METHODS[1:])) -> list[str]:
-    """Create (or find) the re-evaluation study of each tuning study's best trial.
+                       methods: Iterable[str] = (*TABLE_METHODS, *ABLATION_METHODS[1:]),
+                       tasks: Iterable[str] | None = None) -> list[str]:
+    """Create (or find) the re-evaluation study of each tuning study's best trial (of ``tasks``
+    only, if given).
 
     Returns the names of those that still lack a finished trial.
     """
@@ -263,6 +273,8 @@ def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SE
         except (ConfigError, KeyError, TypeError, ValueError):
             continue  # collect() reports it
         if spec.purpose != "tune" or spec.method not in set(methods):
+            continue
+        if tasks is not None and spec.task not in set(tasks):
             continue
         study = optuna.load_study(study_name=name, storage=storage)
         best = _best(study)
@@ -284,7 +296,8 @@ def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SE
 
 
 def reevaluate(storage_url: str | None, *, seeds: Iterable[int] = REEVAL_SEEDS, workers: int = 1,
-               cache_dir: Path | None = None, progress: bool = True) -> list[str]:
+               cache_dir: Path | None = None, progress: bool = True,
+               tasks: Iterable[str] | None = None) -> list[str]:
     """Re-run every tuning study's best trial on fresh seeds, ``workers`` studies at a time.
 
     Each pending re-evaluation runs as one ``acpstudy worker`` process (torch on one thread).
@@ -292,7 +305,7 @@ def reevaluate(storage_url: str | None, *, seeds: Iterable[int] = REEVAL_SEEDS, 
     """
     from ..study.service import worker_command
 
-    pending = plan_reevaluations(storage_url, seeds)
+    pending = plan_reevaluations(storage_url, seeds, tasks=tasks)
     problems: list[str] = []
     if not pending:
         return problems

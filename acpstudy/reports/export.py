@@ -63,6 +63,7 @@ def export(
     dashboard: bool = True,
     figures: bool = True,
     progress: bool = False,
+    tasks: Iterable[str] | None = None,
 ) -> ExportReport:
     formats = tuple(formats)
     unknown = [f for f in formats if f not in FORMATS]
@@ -72,8 +73,8 @@ def export(
     problems: list[str] = []
     if reeval:
         problems += reevaluate(storage_url, seeds=reeval_seeds, workers=workers, cache_dir=cache_dir,
-                               progress=progress)
-    collection = collect(storage_url)
+                               progress=progress, tasks=tasks)
+    collection = collect(storage_url, tasks=tasks)
     if not collection.studies:
         raise DataError(collection.problems[0] if collection.problems else "no acpstudy studies to export")
     table = table_one(collection)

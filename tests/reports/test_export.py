@@ -197,3 +197,26 @@ def test_corrupted_attributes_are_reported_not_raised(storage_copy: str, tmp_pat
 def test_unknown_format(storage_copy: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rc, _, err = _export(capsys, storage_copy, tmp_path / "r", "--format", "html")
     assert rc == 2 and "unknown export format 'html'" in err and not (tmp_path / "r").exists()
+
+
+def test_export_of_one_task(storage_copy: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--task`` re-evaluates and reports only that task: another task's study (here one without
+    a finished trial, which an unfiltered export warns about) is left alone."""
+    from acpstudy.objectives import search_space
+    from acpstudy.study import StudySpec, create_study
+    from acpstudy.tasks import get_task
+
+    idp = get_task("InvertedDoublePendulum-v5")
+    spec = StudySpec(task=idp.env_id, method="np", space=search_space("np", idp), budget=8192)
+    create_study("idp-np", spec, storage_url=storage_copy, build_expert=False)
+    rc, everything, err = _export(capsys, storage_copy, tmp_path / "all")
+    assert rc == 0 and "study idp-np (InvertedDoublePendulum-v5, np): no COMPLETE trial yet" in err
+    rc, one, err = _export(capsys, storage_copy, tmp_path / "ip", "--task", "InvertedPendulum-v5")
+    assert rc == 0 and "idp-np" not in err
+    assert "InvertedDoublePendulum" in everything and "InvertedDoublePendulum" not in one
+    rows = [list(csv.DictReader((tmp_path / d / "table1.csv").open())) for d in ("all", "ip")]
+    ip = [[r for r in t if r["env"] == "InvertedPendulum"] for t in rows]
+    assert len(ip[0]) == 1 and ip[0] == ip[1] and not [r for r in rows[1] if r["env"] == "InvertedDoublePendulum"]
+    rc, _, err = _export(capsys, storage_copy, tmp_path / "hop", "--task", "Hopper-v5")
+    assert rc == 2 and err.count("\n") == 1 and "no studies of Hopper-v5" in err
+    assert "its tasks: InvertedDoublePendulum-v5, InvertedPendulum-v5" in err and not (tmp_path / "hop").exists()
