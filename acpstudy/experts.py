@@ -502,10 +502,14 @@ def _load_model(path: Path, data: dict[str, Any]) -> BaseAlgorithm:
     for name, algo_cls in preferred:
         if name in policy.lower():
             order.insert(0, algo_cls)
+    # An expert only acts: no replay buffer is needed, and HER's cannot even be built without the
+    # environment ("You must pass an environment when using `HerReplayBuffer`"). Keys the file
+    # does not hold (PPO's) are ignored by SB3.
+    predict_only = {"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1}
     errors = []
     for cls in order:
         try:
-            return cls.load(path, device="cpu")
+            return cls.load(path, device="cpu", custom_objects=predict_only)
         except Exception as exc:  # noqa: BLE001 - try the next algorithm class
             errors.append(f"{cls.__name__}: {exc}")
     raise ExpertError(f"cannot load expert file {str(path)!r} with any SB3 algorithm ({errors[0]})")

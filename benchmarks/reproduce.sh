@@ -70,7 +70,8 @@ for task in $TASKS; do
       "$BIN/python" -c 'import json, sys
 best = json.load(sys.stdin)["best"] or sys.exit("no finished ACP trial to ablate")
 for name, value in best["params"].items():
-    print(f"--fix={name}={value}")')
+    if name != "tau_fraction":  # a record of how tau was sampled; tau itself is fixed
+        print(f"--fix={name}={value}")')
     for method in $ABLATIONS; do  # every searched dimension fixed: one trial, ACP's best
       search=SEARCH_${method//-/_}
       study "$task" "$method" 1 --search "${!search}" "${fix[@]}"

@@ -64,6 +64,26 @@ def test_a_users_own_model_file_is_an_expert(ip_expert: Expert, ip_task: TaskSpe
     assert mine.act(obs).shape == (3, 1)
 
 
+def test_a_her_expert_file_loads_without_its_replay_buffer(tmp_path: Path) -> None:
+    """The Fetch experts are TQC with HER, whose replay buffer SB3 cannot rebuild without the
+    environment: a worker loading one from the artifact store failed before the fix."""
+    from sb3_contrib import TQC
+    from stable_baselines3 import HerReplayBuffer
+
+    task = get_task("FetchReach-v4")
+    env = make_env(task.env_id, flatten=False)
+    model = TQC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, buffer_size=1000, seed=0,
+                policy_kwargs={"net_arch": [8, 8], "n_critics": 1}, device="cpu")
+    model.save(tmp_path / "fetch.zip")
+    expert = load_expert(tmp_path / "fetch.zip", task)
+    assert expert.info.algo == "tqc"
+    obs, _ = env.reset(seed=3)
+    batch = {k: v[None] for k, v in obs.items()}
+    np.testing.assert_allclose(expert.act(batch), model.predict(batch, deterministic=True)[0], rtol=1e-6)
+    demos = collect_demonstrations(expert, task, 60, seed=0)
+    assert len(demos.actions) == 60
+
+
 def test_unreadable_expert_files(ip_task: TaskSpec, tmp_path: Path) -> None:
     with pytest.raises(ExpertError, match="does not exist"):
         load_expert(tmp_path / "none.zip", ip_task)
