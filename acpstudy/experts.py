@@ -505,7 +505,7 @@ def _load_model(path: Path, data: dict[str, Any]) -> BaseAlgorithm:
     # An expert only acts: no replay buffer is needed, and HER's cannot even be built without the
     # environment ("You must pass an environment when using `HerReplayBuffer`"). Keys the file
     # does not hold (PPO's) are ignored by SB3.
-    predict_only = {"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1}
+    predict_only: dict[str, Any] = {"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1}
     errors = []
     for cls in order:
         try:

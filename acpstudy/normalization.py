@@ -58,10 +58,18 @@ class FrozenRunningMeanStd(RunningMeanStd):
         return None
 
 
-def observation_statistics(observations: np.ndarray) -> RunningMeanStd:
-    """Mean and variance of the given observations, as SB3's ``RunningMeanStd``."""
+def observation_statistics(observations: np.ndarray, *, min_std: float = 0.0) -> RunningMeanStd:
+    """Mean and variance of the given observations, as SB3's ``RunningMeanStd``; each dimension's
+    standard deviation at least ``min_std``.
+
+    The floor matters for BC: a dimension the demonstrations barely vary (InvertedDoublePendulum's
+    pole cosines: std 3e-4) turns a small deviation off the demonstrated states into tens of
+    standard deviations, clipped at ±10, on which the cloned actor was never trained.
+    """
     rms = RunningMeanStd(shape=observations.shape[1:])
     rms.update(np.asarray(observations, dtype=np.float64))
+    if min_std > 0:
+        rms.var = np.maximum(rms.var, min_std**2)
     return rms
 
 

@@ -58,6 +58,7 @@ _TOP = {
     "residual": Parameter("residual", bool, "ACP: residual actor, backbone frozen"),
     "head_arch": Parameter("head_arch", tuple, "residual head hidden layers, e.g. 64 or 64,64"),
     "freeze_obs_stats": Parameter("freeze_obs_stats", bool, "keep pretraining's observation statistics"),
+    "obs_min_std": Parameter("obs_min_std", float, "floor of the demonstration statistics' std"),
     "pirl_threshold": Parameter("pirl_threshold", float, "PIRL: relative value-loss change to unfreeze"),
 }
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import enum
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -78,6 +79,8 @@ class PipelineConfig:
     residual: bool = True  #: ACP ablation switch
     head_arch: tuple[int, ...] | None = None  #: residual head's hidden layers (None: one, backbone-wide)
     freeze_obs_stats: bool = True  #: keep pretraining's observation statistics during fine-tuning
+    #: floor of the per-dimension std of the demonstration statistics (0: none)
+    obs_min_std: float = 0.0
     pirl_threshold: float = 0.1
     ppo: PPOConfig | None = None  #: None: the task's (the zoo's)
     bc: BCConfig = field(default_factory=BCConfig)
@@ -97,6 +100,8 @@ class PipelineConfig:
         check_positive_int("n_rol", self.n_rol, minimum=0)
         check_positive_int("budget", self.budget)
         check_fraction("pirl_threshold", self.pirl_threshold, high=10.0)
+        if not (math.isfinite(self.obs_min_std) and self.obs_min_std >= 0):
+            raise ConfigError(f"obs_min_std must be a finite number >= 0, got {self.obs_min_std!r}")
         if self.task.target_return is None:
             raise TaskError(f"{self.task.env_id} has no default target return ({self.task.target_note}); give one")
         if self.uses_extended_step_limit:
@@ -150,6 +155,7 @@ class PipelineConfig:
             "residual": self.uses_residual,
             "head_arch": list(self.head_arch) if self.head_arch else None,
             "freeze_obs_stats": self.freeze_obs_stats,
+            "obs_min_std": self.obs_min_std,
             "pirl_threshold": self.pirl_threshold if self.method is Method.PIRL else None,
             "ppo": self.ppo_config.to_dict(),
             "bc": asdict(self.bc),
@@ -270,7 +276,11 @@ def run_pipeline(
             demos = demonstrations.head(config.n_exp) if config.n_exp is not None else demonstrations
             expert_info = {"source": demonstrations.source}
 
-    obs_rms = observation_statistics(demos.observations) if (demos is not None and ppo.normalize_obs) else None
+    obs_rms = (
+        observation_statistics(demos.observations, min_std=config.obs_min_std)
+        if (demos is not None and ppo.normalize_obs)
+        else None
+    )
     policy_class, policy_kwargs = policy_spec(
         ppo,
         pretrained=method.pretrained,

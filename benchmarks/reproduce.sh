@@ -22,7 +22,8 @@
 # n_rol sweep on the first task; default 1), EXPORT (1: export at the end; default 1), BUDGET
 # (fine-tuning steps per seed, default 1000000), PRUNER (default none; median cuts trials whose
 # learning curve trails the others'), CONFIG (a study config file every study reads, e.g. its
-# sampler_options and pruner_options; see benchmarks/reproduce-short.yaml).
+# sampler_options and pruner_options; see benchmarks/reproduce-short.yaml), EXTRA (more flags for
+# every study, e.g. "--fix obs_min_std=0.1").
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TASKS=${TASKS:-"InvertedPendulum-v5 InvertedDoublePendulum-v5 Hopper-v5 Reacher-v5 FetchReach-v4"}
@@ -38,6 +39,7 @@ EXPORT=${EXPORT:-1}
 BUDGET=${BUDGET:-1000000}
 PRUNER=${PRUNER:-none}
 CONFIG=${CONFIG:-}
+EXTRA=${EXTRA:-}
 BIN=${BIN:-.venv/bin}
 PPO=ppo.learning_rate,ppo.n_steps,ppo.n_epochs,ppo.clip_range
 BC=bc.learning_rate,bc.epochs
@@ -54,7 +56,7 @@ study() {  # task method trials [extra flags...]
   shift 3
   echo "== $task $method: $trials trials, $WORKERS workers ($(date -u +%FT%TZ))"
   "$BIN/acpstudy" study run --task "$task" --method "$method" --storage "$STORAGE" \
-    --workers "$WORKERS" --n-trials "$trials" --budget "$BUDGET" --pruner "$PRUNER" ${CONFIG:+--config "$CONFIG"} "$@"
+    --workers "$WORKERS" --n-trials "$trials" --budget "$BUDGET" --pruner "$PRUNER" ${CONFIG:+--config "$CONFIG"} $EXTRA "$@"
 }
 
 for task in $TASKS; do
@@ -89,7 +91,7 @@ echo "== export ($(date -u +%FT%TZ))"
 {
   echo "# How these results were made"
   echo
-  echo "Command: \`TASKS=\"$TASKS\" METHODS=\"$METHODS\" ABLATIONS=\"$ABLATIONS\" TRIALS=$TRIALS NP_TRIALS=$NP_TRIALS WORKERS=$WORKERS BUDGET=$BUDGET PRUNER=$PRUNER CONFIG=$CONFIG SWEEP=$SWEEP benchmarks/reproduce.sh\`"
+  echo "Command: \`TASKS=\"$TASKS\" METHODS=\"$METHODS\" ABLATIONS=\"$ABLATIONS\" TRIALS=$TRIALS NP_TRIALS=$NP_TRIALS WORKERS=$WORKERS BUDGET=$BUDGET PRUNER=$PRUNER CONFIG=$CONFIG EXTRA=\"$EXTRA\" SWEEP=$SWEEP benchmarks/reproduce.sh\`"
   echo "Storage: $STORAGE; git $(git rev-parse --short HEAD)$(git diff --quiet || echo ' (with uncommitted changes)'); $(date -u +%F)."
   echo "Machine: $(nproc) cores, $(uname -srm). Versions, seeds and every trial's parameters: report.json."
 } > "$OUT/COMMAND.md"

@@ -60,6 +60,19 @@ def test_return_statistics_ignore_steps_past_the_time_limit() -> None:
     assert extended.mean == pytest.approx(cut.mean) and extended.var == pytest.approx(cut.var)
 
 
+def test_a_std_floor_lifts_only_the_dimensions_below_it() -> None:
+    rng = np.random.default_rng(0)
+    obs = np.column_stack([rng.normal(0, 2.0, 500), rng.normal(1.0, 3e-4, 500), np.zeros(500)])
+    plain, floored = observation_statistics(obs), observation_statistics(obs, min_std=0.1)
+    assert floored.var[0] == plain.var[0]  # above the floor: untouched, bit for bit
+    np.testing.assert_allclose(np.sqrt(floored.var[1:]), 0.1)
+    np.testing.assert_array_equal(floored.mean, plain.mean)
+    # a state 0.01 off the demonstrations in the narrow dimension: past VecNormalize's clip at ±10, or 0.1
+    off = np.array([0.0, 1.01, 0.0])
+    z = lambda rms: (off - rms.mean) / np.sqrt(rms.var + 1e-8)  # noqa: E731 - VecNormalize's formula
+    assert abs(z(plain)[1]) > 10 and abs(z(floored)[1]) == pytest.approx(0.1, rel=0.05)
+
+
 def test_frozen_statistics_ignore_updates() -> None:
     rms = observation_statistics(np.arange(12.0).reshape(6, 2))
     frozen = FrozenRunningMeanStd.of(rms)

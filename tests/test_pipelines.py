@@ -90,8 +90,22 @@ def test_user_demonstrations_replace_the_expert(ip_task: TaskSpec, ip_demos: Tra
         run_pipeline(PipelineConfig(task=other, method="ap", **TINY), cache_dir=cache_dir, demonstrations=ip_demos)
 
 
+def test_the_std_floor_reaches_fine_tuning(ip_task: TaskSpec, ip_expert: Expert, cache_dir: Path,
+                                           tmp_path: Path) -> None:
+    config = PipelineConfig(task=ip_task.with_overrides(target_return=1e9), method="ap", seed=2, obs_min_std=0.5,
+                            **{**TINY, "budget": 32})
+    run_pipeline(config, cache_dir=cache_dir, expert=ip_expert, output_dir=tmp_path)
+    with (tmp_path / "vecnormalize.pkl").open("rb") as fh:
+        vn = pickle.load(fh)
+    demos = collect_demonstrations(ip_expert, ip_task, 300, seed=stage_seed(2, "demonstrations"))
+    np.testing.assert_allclose(vn.obs_rms.var, np.maximum(demos.observations.var(axis=0), 0.25), rtol=1e-5, atol=1e-6)
+    assert (demos.observations.var(axis=0) < 0.25).any()  # the floor did lift a dimension
+
+
 def test_config_validation() -> None:
     task = get_task("InvertedPendulum-v5")
+    with pytest.raises(ConfigError, match="obs_min_std must be a finite number >= 0"):
+        PipelineConfig(task=task, method="ap", obs_min_std=-0.1)
     with pytest.raises(ConfigError, match="n_rol"):
         PipelineConfig(task=task, method="acp", n_rol=-1)
     with pytest.raises(ConfigError, match="tau must lie in"):
