@@ -168,10 +168,12 @@ def sweep_figure(sweep: SweepResult) -> Figure:
         means = [p.mean() if len(p) else math.inf for p in per]
         highlight = int(np.argmin(means))
     m = np.asarray([p.mean() if len(p) else math.nan for p in per])
-    s = np.asarray([p.std() if len(p) else math.nan for p in per])
+    # the band is the seeds' range: a mean ± std band of a few skewed n_tot runs dips below zero
+    lo = np.asarray([p.min() if len(p) else math.nan for p in per])
+    hi = np.asarray([p.max() if len(p) else math.nan for p in per])
     seeds = sorted({len(p) for p in per})
-    series = Series(f"{sweep.method.upper()} (seeds per point: {'/'.join(map(str, seeds))})", tuple(x), tuple(m),
-                    tuple(m - s), tuple(m + s), COLORS.get(sweep.method), marker=True, highlight=highlight)
+    series = Series(f"{sweep.method.upper()} (mean; band: range of {'/'.join(map(str, seeds))} seeds)", tuple(x),
+                    tuple(m), tuple(lo), tuple(hi), COLORS.get(sweep.method), marker=True, highlight=highlight)
     return Figure(f"sweep-{_slug(_name(sweep.task))}-{_slug(sweep.parameter)}", title, sweep.parameter, ylabel,
                   (series,), logx=sweep.parameter == "n_exp" and bool((x > 0).all()), hlines=hlines)
 

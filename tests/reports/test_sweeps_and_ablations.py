@@ -55,3 +55,17 @@ def test_ablation_table(storage_copy: str, tmp_path: Path, cache_dir: Path,
         assert float(row["gain_ext_percent"]) == pytest.approx(expect, rel=1e-4)
     assert "no ext. step limit" in (tmp_path / "r" / "ablations.md").read_text()
     assert (tmp_path / "r" / "figures" / "ablations.png").is_file()
+
+
+def test_a_sweep_band_is_the_seed_range_and_never_below_zero() -> None:
+    """Three skewed n_tot runs (0.1k, 40k, 281k, as in the reproduction's n_rol = 0 point) give a
+    mean - std far below zero; the band shows the seeds' range instead."""
+    from acpstudy.reports.collect import SweepResult
+    from acpstudy.reports.figures import sweep_figure
+
+    recs = tuple({"n_tot": n, "value": n, "reached": True} for n in (100, 40_100, 281_124))
+    sweep = SweepResult(task="InvertedPendulum-v5", method="acp", study="s", parameter="n_rol",
+                        points=((0.0, recs), (1000.0, recs[:2])), target=950.0)
+    (series,) = sweep_figure(sweep).series
+    assert series.low == (0.1, 0.1) and series.high == (281.124, 40.1)
+    assert series.y[0] == pytest.approx((0.1 + 40.1 + 281.124) / 3)
