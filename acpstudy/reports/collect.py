@@ -263,6 +263,7 @@ def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SE
     storage = open_storage(storage_url, heartbeat=False, create=False)
     names = {s.study_name: s for s in storage.get_all_studies()}
     seeds = tuple(seeds)
+    wanted_methods, wanted_tasks = set(methods), None if tasks is None else set(tasks)
     pending = []
     for name, summary in sorted(names.items()):
         raw = summary.user_attrs.get(SPEC_ATTR)
@@ -272,9 +273,9 @@ def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SE
             spec = StudySpec.from_dict(raw)
         except (ConfigError, KeyError, TypeError, ValueError):
             continue  # collect() reports it
-        if spec.purpose != "tune" or spec.method not in set(methods):
+        if spec.purpose != "tune" or spec.method not in wanted_methods:
             continue
-        if tasks is not None and spec.task not in set(tasks):
+        if wanted_tasks is not None and spec.task not in wanted_tasks:
             continue
         study = optuna.load_study(study_name=name, storage=storage)
         best = _best(study)
