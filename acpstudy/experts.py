@@ -7,8 +7,12 @@ algorithm and hyperparameters and stops once its evaluation return reaches ``c �
 that shapes them, and a file lock makes concurrent workers build each one once.
 
 For targets at or below zero (Reacher, the Fetch tasks) ``c · G_tar`` would lie *above*
-``G_tar``; there the expert target is ``c`` of the way from a uniformly random policy's return to
-``G_tar``, the normalisation of the paper's Fig. 3a.
+``G_tar``; there the expert target is ``c`` of the way to ``G_tar`` from the better of two trivial
+policies, uniformly random actions and the constant action at the centre of the action box (zero
+torques), the normalisation of the paper's Fig. 3a. Random actions alone are no floor: on
+Reacher they score -42.9 and zero torques -13.1, so ``c`` of the way from random actions (-17.4)
+was an "expert" worse than doing nothing, which the untrained PPO policy already passed at its
+first evaluation (``benchmarks/results/reacher_diagnosis/``).
 """
 
 from __future__ import annotations
@@ -50,11 +54,13 @@ __all__ = [
     "Expert",
     "ExpertConfig",
     "ExpertInfo",
+    "centre_return",
     "collect_demonstrations",
     "expert_target",
     "get_expert",
     "load_expert",
     "random_return",
+    "trivial_return",
     "train_expert",
 ]
 
@@ -151,31 +157,52 @@ class Expert:
 
 def random_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
     """Mean return of uniformly random actions (a reference point, never counted as steps)."""
+    return _constant_policy_return(task, None, episodes=episodes, seed=seed)
+
+
+def centre_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
+    """Mean return of the constant action at the centre of the action box (zero torques)."""
+    return _constant_policy_return(task, "centre", episodes=episodes, seed=seed)
+
+
+def trivial_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
+    """The better of random actions and the centre action: what any expert must beat."""
+    return max(random_return(task, episodes=episodes, seed=seed), centre_return(task, episodes=episodes, seed=seed))
+
+
+def _constant_policy_return(task: TaskSpec, kind: str | None, *, episodes: int, seed: int) -> float:
     with VectorEvaluator(task.env_id, n_episodes=episodes, seed=seed, flatten=not task.goal_conditioned) as ev:
         rng = np.random.default_rng(seed)
         space = ev.action_space
         if not isinstance(space, spaces.Box):
             raise ConfigError(f"{task.env_id} has no continuous action space")
+        centre = ((space.low + space.high) / 2).astype(np.float32)
 
         def act(obs: Any) -> np.ndarray:
             n = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
+            if kind == "centre":
+                return np.broadcast_to(centre, (n, *space.shape)).copy()
             return rng.uniform(space.low, space.high, size=(n, *space.shape)).astype(np.float32)
 
         return ev.evaluate(act).mean
 
 
-def expert_target(task: TaskSpec, fraction: float, *, random_baseline: Callable[[], float] | None = None) -> float:
-    """``G_exp = c · G_tar`` for positive targets, else ``G_rand + c · (G_tar - G_rand)``."""
+def expert_target(task: TaskSpec, fraction: float, *, baseline: Callable[[], float] | None = None) -> float:
+    """``G_exp = c · G_tar`` for positive targets, else ``G_0 + c · (G_tar - G_0)``.
+
+    ``G_0`` is :func:`trivial_return` unless ``baseline`` gives it.
+    """
     if task.target_return is None:
         raise ConfigError(f"{task.env_id} has no target return ({task.target_note or 'none known'})")
     if task.target_return > 0:
         return fraction * task.target_return
-    g_rand = (random_baseline or (lambda: random_return(task)))()
-    if g_rand >= task.target_return:
+    g_0 = (baseline or (lambda: trivial_return(task)))()
+    if g_0 >= task.target_return:
         raise ConfigError(
-            f"random actions already reach G_tar={task.target_return} on {task.env_id} (got {g_rand:.3g})"
+            f"a trivial policy (random or zero actions) already reaches G_tar={task.target_return} "
+            f"on {task.env_id} (got {g_0:.3g})"
         )
-    return g_rand + fraction * (task.target_return - g_rand)
+    return g_0 + fraction * (task.target_return - g_0)
 
 
 # -- hyperparameters -------------------------------------------------------------------------
@@ -309,7 +336,7 @@ def train_expert(
     seed = stage_seed(config.seed, "expert")
     goal = task.goal_conditioned
     if target is None:
-        target = expert_target(task, config.fraction, random_baseline=lambda: random_return(task, seed=seed))
+        target = expert_target(task, config.fraction, baseline=lambda: trivial_return(task, seed=seed))
     venv: Any = make_vec_env(task.env_id, n_envs=recipe.n_envs, seed=seed, flatten=not goal)
     vec_normalize = None
     if recipe.norm_obs or recipe.norm_reward:
@@ -392,6 +419,8 @@ def _cache_key(task: TaskSpec, config: ExpertConfig) -> str:
         package_versions()["stable-baselines3"],
         f"torch-threads{training_threads()}",  # the thread count changes the trained weights
     ]
+    if task.target_return is not None and task.target_return <= 0:
+        parts.append("baseline-trivial")  # G_0 = max(random, centre action); was random alone
     digest = hashlib.sha256("|".join(parts).encode()).hexdigest()[:10]
     return f"{task.env_id}/{algo}-c{config.fraction:g}-seed{config.seed}-{digest}"
 

@@ -11,7 +11,15 @@ import pytest
 
 from acpstudy.envs import make_env
 from acpstudy.errors import ConfigError, ExpertError
-from acpstudy.experts import Expert, collect_demonstrations, expert_target, load_expert
+from acpstudy.experts import (
+    Expert,
+    centre_return,
+    collect_demonstrations,
+    expert_target,
+    load_expert,
+    random_return,
+    trivial_return,
+)
 from acpstudy.tasks import TaskSpec, get_task
 
 
@@ -28,11 +36,21 @@ def test_the_expert_stops_at_c_times_the_target(ip_expert: Expert, ip_task: Task
     assert meta["cache_key"] == info.cache_key and meta["env_id"] == "InvertedPendulum-v5"
 
 
-def test_expert_target_below_zero_is_normalised_by_a_random_policy() -> None:
+def test_expert_target_below_zero_is_normalised_by_a_trivial_policy() -> None:
     reacher = get_task("Reacher-v5")  # G_tar = -3.75
-    assert expert_target(reacher, 0.65, random_baseline=lambda: -43.75) == pytest.approx(-43.75 + 0.65 * 40.0)
-    with pytest.raises(ConfigError, match="random actions already reach"):
-        expert_target(reacher, 0.65, random_baseline=lambda: 0.0)
+    assert expert_target(reacher, 0.65, baseline=lambda: -43.75) == pytest.approx(-43.75 + 0.65 * 40.0)
+    with pytest.raises(ConfigError, match="a trivial policy .* already reaches"):
+        expert_target(reacher, 0.65, baseline=lambda: 0.0)
+
+
+def test_the_reacher_expert_must_beat_zero_torques_not_only_random_actions() -> None:
+    # Random actions score about -43 on Reacher, zero torques about -13: c of the way from random
+    # actions (about -17) was an "expert" worse than doing nothing.
+    reacher = get_task("Reacher-v5")
+    g_rand, g_centre = random_return(reacher, episodes=10), centre_return(reacher, episodes=10)
+    assert g_rand < -30 < -20 < g_centre
+    assert trivial_return(reacher, episodes=10) == g_centre
+    assert expert_target(reacher, 0.65, baseline=lambda: trivial_return(reacher, episodes=10)) > g_centre
 
 
 def test_demonstrations_are_exactly_n_exp_steps(ip_expert: Expert, ip_task: TaskSpec) -> None:

@@ -141,13 +141,16 @@ def ablation_figure(rows: list[AblationRow]) -> Figure | None:
 
 
 def _normalised(values: np.ndarray, task: str, target: float) -> np.ndarray:
-    """Return as a fraction of G_tar (positive targets), else of the way from random to G_tar."""
+    """Return as a fraction of G_tar (positive targets), else of the way to G_tar from a trivial policy.
+
+    The same normalisation as the expert target, so that the 0.65 line is G_exp.
+    """
     if target > 0:
         return values / target
-    from ..experts import random_return
+    from ..experts import trivial_return
 
-    g_rand = random_return(get_task(task, target_return=target))
-    return (values - g_rand) / (target - g_rand)
+    g_0 = trivial_return(get_task(task, target_return=target))
+    return (values - g_0) / (target - g_0)
 
 
 def sweep_figure(sweep: SweepResult) -> Figure:
