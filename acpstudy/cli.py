@@ -211,6 +211,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
         dashboard=not args.no_dashboard,
         progress=sys.stderr.isatty(),
         tasks=args.tasks,
+        reeval_methods=args.reeval_methods,
     )
     print(to_markdown(report.table), end="")
     for problem in report.problems:
@@ -263,6 +264,10 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--no-reeval", action="store_true", help="use stored re-evaluations only, run none")
     exp.add_argument("--task", action="append", dest="tasks", metavar="TASK",
                      help="only this task's studies: re-evaluate and report just these (repeatable; default: all)")
+    exp.add_argument("--reeval-method", action="append", dest="reeval_methods", metavar="METHOD",
+                     choices=["np", "ap", "pirl", "acp", "acp-no-ext", "acp-no-res"],
+                     help="re-evaluate only this method's best trials (repeatable; default: all); the others "
+                     "report their stored re-evaluations, or their search trials if they have none")
     exp.add_argument("--workers", type=_positive_int, default=1, help="re-evaluations run at once (default: 1)")
     exp.add_argument("--cache-dir", type=Path, help="expert cache (default: $ACPSTUDY_CACHE or ~/.cache/acpstudy)")
     exp.add_argument("--no-dashboard", action="store_true", help="do not write the note and figures into the studies")

@@ -298,15 +298,17 @@ def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SE
 
 def reevaluate(storage_url: str | None, *, seeds: Iterable[int] = REEVAL_SEEDS, workers: int = 1,
                cache_dir: Path | None = None, progress: bool = True,
-               tasks: Iterable[str] | None = None) -> list[str]:
-    """Re-run every tuning study's best trial on fresh seeds, ``workers`` studies at a time.
+               tasks: Iterable[str] | None = None, methods: Iterable[str] | None = None) -> list[str]:
+    """Re-run every tuning study's best trial on fresh seeds, ``workers`` studies at a time
+    (of ``tasks`` and ``methods`` only, if given).
 
     Each pending re-evaluation runs as one ``acpstudy worker`` process (torch on one thread).
     Returns the problems (worker failures) as lines.
     """
     from ..study.service import worker_command
 
-    pending = plan_reevaluations(storage_url, seeds, tasks=tasks)
+    pending = plan_reevaluations(storage_url, seeds, tasks=tasks,
+                                 **({} if methods is None else {"methods": methods}))
     problems: list[str] = []
     if not pending:
         return problems

@@ -64,6 +64,7 @@ def export(
     figures: bool = True,
     progress: bool = False,
     tasks: Iterable[str] | None = None,
+    reeval_methods: Iterable[str] | None = None,
 ) -> ExportReport:
     formats = tuple(formats)
     unknown = [f for f in formats if f not in FORMATS]
@@ -73,7 +74,7 @@ def export(
     problems: list[str] = []
     if reeval:
         problems += reevaluate(storage_url, seeds=reeval_seeds, workers=workers, cache_dir=cache_dir,
-                               progress=progress, tasks=tasks)
+                               progress=progress, tasks=tasks, methods=reeval_methods)
     collection = collect(storage_url, tasks=tasks)
     if not collection.studies:
         raise DataError(collection.problems[0] if collection.problems else "no acpstudy studies to export")

@@ -220,3 +220,24 @@ def test_export_of_one_task(storage_copy: str, tmp_path: Path, capsys: pytest.Ca
     rc, _, err = _export(capsys, storage_copy, tmp_path / "hop", "--task", "Hopper-v5")
     assert rc == 2 and err.count("\n") == 1 and "no studies of Hopper-v5" in err
     assert "its tasks: InvertedDoublePendulum-v5, InvertedPendulum-v5" in err and not (tmp_path / "hop").exists()
+
+
+def test_reevaluation_of_one_method(storage_copy: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--reeval-method acp`` re-runs only ACP's best trial; AP, whose re-evaluation is gone,
+    is reported from its search trial, not re-run."""
+    for name in optuna.get_all_study_names(storage_copy):
+        if name.startswith(("ip-acp.reeval", "ip-ap.reeval")):
+            optuna.delete_study(study_name=name, storage=storage_copy)
+    rc = main(["export", "--storage", storage_copy, "--out", str(tmp_path / "r"), "--no-dashboard",
+               "--reeval-seeds", str(len(REEVAL)), "--reeval-method", "acp"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    names = optuna.get_all_study_names(storage_copy)
+    assert [n for n in names if n.startswith("ip-acp.reeval")]
+    assert not [n for n in names if n.startswith("ip-ap.reeval")]
+    assert _reeval_seeds(storage_copy, "acp")  # finished, on the fresh seeds, with the best trial's parameters
+    (row,) = [r for r in csv.DictReader((tmp_path / "r" / "table1.csv").open()) if r["env"] == "InvertedPendulum"]
+    assert row["acp_reevaluated"] == "true" and row["ap_reevaluated"] == "false" and row["np_reevaluated"] == "true"
+    rc = main(["export", "--storage", storage_copy, "--out", str(tmp_path / "bad"), "--reeval-method", "sac"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "invalid choice: 'sac'" in err and not (tmp_path / "bad").exists()
