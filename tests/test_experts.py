@@ -56,10 +56,17 @@ def test_the_reacher_expert_must_beat_zero_torques_not_only_random_actions() -> 
 def test_demonstrations_are_exactly_n_exp_steps(ip_expert: Expert, ip_task: TaskSpec) -> None:
     demos = collect_demonstrations(ip_expert, ip_task, 1234, seed=5)
     assert len(demos) == 1234 and demos.env_id == ip_task.env_id
-    assert demos.truncated[-1]  # the budget cut the last episode
+    # the last step ends an episode: the expert's own fall, or else the budget's cut
+    assert demos.terminated[-1] != demos.truncated[-1]
     first, _ = make_env(ip_task.env_id).reset(seed=5)
     np.testing.assert_allclose(demos.observations[0], first, rtol=1e-6)  # raw observations
-    # deterministic expert: the same seed gives the same demonstrations
+    # a budget that ends in the middle of the first episode cuts it there and marks it truncated
+    # (a fixed budget is no test of it: one expert of this fixture happened to fall on step 1234)
+    first_end = int(np.flatnonzero(demos.terminated | demos.truncated)[0])
+    cut = collect_demonstrations(ip_expert, ip_task, first_end // 2 + 1, seed=5)
+    assert cut.truncated[-1] and not cut.terminated[-1] and not (cut.terminated | cut.truncated)[:-1].any()
+    # deterministic expert: the same seed gives the same demonstrations, a shorter budget a prefix
+    np.testing.assert_array_equal(cut.actions, demos.actions[: len(cut)])
     again = collect_demonstrations(ip_expert, ip_task, 1234, seed=5)
     np.testing.assert_array_equal(again.actions, demos.actions)
 
