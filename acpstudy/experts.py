@@ -157,12 +157,12 @@ class Expert:
 
 def random_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
     """Mean return of uniformly random actions (a reference point, never counted as steps)."""
-    return _constant_policy_return(task, None, episodes=episodes, seed=seed)
+    return _trivial_policy_return(task, centre=False, episodes=episodes, seed=seed)
 
 
 def centre_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
     """Mean return of the constant action at the centre of the action box (zero torques)."""
-    return _constant_policy_return(task, "centre", episodes=episodes, seed=seed)
+    return _trivial_policy_return(task, centre=True, episodes=episodes, seed=seed)
 
 
 def trivial_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
@@ -170,18 +170,18 @@ def trivial_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> floa
     return max(random_return(task, episodes=episodes, seed=seed), centre_return(task, episodes=episodes, seed=seed))
 
 
-def _constant_policy_return(task: TaskSpec, kind: str | None, *, episodes: int, seed: int) -> float:
+def _trivial_policy_return(task: TaskSpec, *, centre: bool, episodes: int, seed: int) -> float:
     with VectorEvaluator(task.env_id, n_episodes=episodes, seed=seed, flatten=not task.goal_conditioned) as ev:
         rng = np.random.default_rng(seed)
         space = ev.action_space
         if not isinstance(space, spaces.Box):
             raise ConfigError(f"{task.env_id} has no continuous action space")
-        centre = ((space.low + space.high) / 2).astype(np.float32)
+        middle = ((space.low + space.high) / 2).astype(np.float32)
 
         def act(obs: Any) -> np.ndarray:
             n = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
-            if kind == "centre":
-                return np.broadcast_to(centre, (n, *space.shape)).copy()
+            if centre:
+                return np.broadcast_to(middle, (n, *space.shape)).copy()
             return rng.uniform(space.low, space.high, size=(n, *space.shape)).astype(np.float32)
 
         return ev.evaluate(act).mean
