@@ -184,7 +184,8 @@ def _cmd_tasks(args: argparse.Namespace) -> int:
     from .tasks import registry
 
     rows = [
-        [t.env_id, t.time_limit, t.gamma, t.r_max, t.target_return, t.target_source, t.expert_algo, t.n_exp]
+        [t.env_id, t.time_limit, t.gamma, t.r_max, t.target_return, t.target_source, t.expert_algo, t.n_exp,
+         "discrete" if t.discrete else "box"]
         for t in registry().values()
     ]
     if args.json:
@@ -192,9 +193,9 @@ def _cmd_tasks(args: argparse.Namespace) -> int:
     else:
         print(
             format_table(
-                ["task", "T", "gamma", "r_max", "G_tar", "G_tar source", "expert", "n_exp"],
+                ["task", "T", "gamma", "r_max", "G_tar", "G_tar source", "expert", "n_exp", "actions"],
                 [[r[0], r[1], f"{r[2]:g}", f"{r[3]:g}", "-" if r[4] is None else f"{r[4]:g}", *r[5:]] for r in rows],
-                align="lrrrrllr",
+                align="lrrrrllrl",
             )
         )
     return 0

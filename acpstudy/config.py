@@ -179,9 +179,15 @@ class BCConfig:
     batch_size: int = 64
     #: Gaussian log-std, fixed during BC and PPO's starting value afterwards (paper: e^-2).
     log_std: float = -2.0
+    #: Discrete actions: label smoothing eps of the cross-entropy, what replaces the fixed log-std
+    #: (the BC policy takes the expert's action with probability 1 - eps (K - 1) / K at best;
+    #: see acpstudy.discrete). Unused for continuous actions.
+    label_smoothing: float = 0.1
 
     def __post_init__(self) -> None:
         check_positive("bc.learning_rate", self.learning_rate)
+        if not (math.isfinite(self.label_smoothing) and 0.0 <= self.label_smoothing < 1.0):
+            raise ConfigError(f"bc.label_smoothing must lie in [0, 1), got {self.label_smoothing!r}")
         check_positive_int("bc.epochs", self.epochs)
         check_positive_int("bc.batch_size", self.batch_size)
         if not math.isfinite(self.log_std):

@@ -48,7 +48,7 @@ from .config import EvalConfig, GuardConfig, PPOConfig, check_fraction, check_po
 from .errors import ConfigError
 from .evaluation import Evaluation, VectorEvaluator, policy_actor
 from .normalization import Normalizer
-from .policies import actor_parameters, backbone_parameters, grouped_optimizer, set_trainable
+from .policies import actor_parameters, backbone_parameters, grouped_optimizer, log_std_parameters, set_trainable
 
 __all__ = [
     "CurvePoint",
@@ -194,7 +194,7 @@ class _Schedule:
         self.model, self.cfg, self.evaluator, self.reporter, self.bar = model, cfg, evaluator, reporter, bar
         policy = model.policy
         self.actor = policy_actor(policy, normalizer, deterministic=cfg.eval.deterministic)
-        self.actor_params = [*actor_parameters(policy), policy.log_std]
+        self.actor_params = [*actor_parameters(policy), *log_std_parameters(policy)]
         self.frozen = False
         self.n_fro = 0
         self.trainable_since = 0  #: training steps at which the actor became trainable
@@ -237,7 +237,7 @@ class _Schedule:
         if self.cfg.freeze_backbone:
             set_trainable(backbone_parameters(self.model.policy), False)
         if not self.cfg.guard.log_std_trainable:
-            set_trainable([self.model.policy.log_std], False)
+            set_trainable(log_std_parameters(self.model.policy), False)
 
     def _frozen_phase_over(self) -> bool:
         if self.updates < self.cfg.guard.actor_frozen_updates:

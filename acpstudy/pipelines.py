@@ -34,6 +34,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from .config import BCConfig, CriticConfig, EvalConfig, GuardConfig, PPOConfig, check_fraction, check_positive_int
 from .data import Trajectories, extended_step_limit
+from .discrete import action_dim
 from .envs import make_vec_env
 from .errors import ConfigError, DataError, TaskError
 from .evaluation import VectorEvaluator
@@ -301,7 +302,7 @@ def run_pipeline(
     assert task.target_return is not None  # checked by PipelineConfig
     raw_venv = make_vec_env(task.env_id, n_envs=ppo.n_envs, seed=seeds["finetune"])
     obs_dim = spaces.flatdim(raw_venv.observation_space)
-    act_dim = spaces.flatdim(raw_venv.action_space)
+    act_dim = action_dim(raw_venv.action_space)  # a Discrete action is one number (its index)
 
     demos: Trajectories | None = None
     expert_info: dict[str, Any] | None = None

@@ -5,7 +5,7 @@ through its own seam (``get_distribution``, ``predict_values``, ``evaluate_actio
 
 Residual architecture (paper, Sec. Residual Model Architecture): the actor is a backbone MLP
 ``s -> z`` and a decision head MLP ``[z, s] -> latent``, followed by SB3's linear ``action_net``
-to the action mean. BC trains all of it; during fine-tuning the backbone stays frozen, so the
+to the action mean (for a discrete action space: to the logits of a categorical head). BC trains all of it; during fine-tuning the backbone stays frozen, so the
 head keeps direct access to the observation through the residual connection.
 """
 
@@ -29,6 +29,7 @@ __all__ = [
     "build_policy",
     "critic_parameters",
     "grouped_optimizer",
+    "log_std_parameters",
     "policy_spec",
     "set_trainable",
 ]
@@ -104,7 +105,7 @@ def policy_spec(
 
     NP keeps the zoo's network exactly. Pretrained methods use ReLU MLPs of the zoo's sizes (the
     paper: "feedforward networks with ReLU activations ... sized as the zoo's defaults") and
-    start from the BC log-std (``e^-2``); the residual head defaults to one layer as wide as the
+    start from the BC log-std (``e^-2``; a categorical policy has none and ignores it); the residual head defaults to one layer as wide as the
     backbone's last.
     """
     kwargs = ppo.policy_kwargs()
@@ -157,6 +158,13 @@ def critic_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
     return [p for net in nets for p in net.parameters()]
 
 
+def log_std_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
+    """The Gaussian ``log_std`` (a one-element list), or nothing for a categorical policy, whose
+    action distribution is the logits of ``action_net`` alone."""
+    log_std = getattr(policy, "log_std", None)
+    return [log_std] if isinstance(log_std, nn.Parameter) else []
+
+
 def grouped_optimizer(policy: ActorCriticPolicy) -> th.optim.Optimizer:
     """The policy's optimizer, of the class and keyword arguments SB3 built it with, with two
     parameter groups: ``"actor"`` (what shapes the action distribution: actor MLP, ``action_net``,
@@ -165,7 +173,7 @@ def grouped_optimizer(policy: ActorCriticPolicy) -> th.optim.Optimizer:
     Adam keeps its statistics per parameter, so with equal rates this optimizer steps exactly
     as SB3's single-group one.
     """
-    actor = [*actor_parameters(policy), policy.log_std]
+    actor = [*actor_parameters(policy), *log_std_parameters(policy)]
     ids = {id(p) for p in actor}
     rest = [p for p in policy.parameters() if id(p) not in ids]
     lr = policy.optimizer.param_groups[0]["lr"]

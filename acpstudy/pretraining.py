@@ -1,7 +1,7 @@
 """Actor pretraining (BC) and critic pretraining on rollout returns (paper, Methodology A-C).
 
 * BC: minimise ``||a_t - pi_mu(s_t)||^2`` over ``D_exp`` with the Gaussian std fixed at
-  ``e^-2``.
+  ``e^-2``; for discrete actions, the label-smoothed cross-entropy (:mod:`.discrete`).
 * Critic: roll the BC policy out (stochastically, as PPO will act) for ``n_rol`` steps, episodes
   running up to the extended step limit ``T_ext``; compute Monte-Carlo returns ``G_t`` with PPO's
   gamma on rewards scaled as ``VecNormalize`` will scale them; keep ``t < T`` and, where an
@@ -28,6 +28,7 @@ from torch import nn
 
 from .config import BCConfig, CriticConfig, check_positive_int
 from .data import Trajectories, TrajectoryRecorder
+from .discrete import action_dim, categorical_bc_loss, is_discrete
 from .envs import make_env
 from .errors import DataError
 from .normalization import Normalizer
@@ -139,16 +140,22 @@ def behavioural_cloning(
 ) -> FitReport:
     """Fit the policy's action mean to the expert's actions; ``log_std`` is set to ``config.log_std``.
 
+    For a discrete action space, minimise the cross-entropy of the categorical policy against the
+    expert's actions instead, smoothed by ``config.label_smoothing`` (:mod:`acpstudy.discrete`).
     Observations are normalised by ``normalizer`` exactly as fine-tuning's ``VecNormalize`` will.
     """
     _check_fits(policy, demonstrations)
     obs = th.as_tensor(normalizer.observations(demonstrations.observations))
     act = th.as_tensor(demonstrations.actions, dtype=th.float32)
-    with th.no_grad():
-        policy.log_std.fill_(config.log_std)
+    discrete = is_discrete(policy.action_space)
+    if not discrete:
+        with th.no_grad():
+            policy.log_std.fill_(config.log_std)
     policy.set_training_mode(True)
 
     def loss_on(idx: th.Tensor) -> th.Tensor:
+        if discrete:
+            return categorical_bc_loss(policy, obs[idx], act[idx], label_smoothing=config.label_smoothing)
         mean = policy.get_distribution(obs[idx]).distribution.mean  # type: ignore[union-attr]
         return ((mean - act[idx]) ** 2).sum(dim=-1).mean()
 
@@ -167,7 +174,7 @@ def behavioural_cloning(
 
 def _check_fits(policy: ActorCriticPolicy, data: Trajectories) -> None:
     obs_dim = spaces.flatdim(policy.observation_space)
-    act_dim = spaces.flatdim(policy.action_space)
+    act_dim = action_dim(policy.action_space)
     if data.obs_dim != obs_dim or data.act_dim != act_dim:
         raise DataError(
             f"dataset of {data.env_id or 'unknown task'} has observations of size {data.obs_dim} and "

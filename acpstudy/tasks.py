@@ -11,6 +11,9 @@ target measured here the way the zoo's scores were made, as the best return of t
 expert recipe within a fixed budget (``benchmarks/measure_target.py``, recorded in
 ``reference/measured_targets.csv`` with its source), else Gymnasium's ``reward_threshold``.
 
+The discrete-action tasks (CartPole, Acrobot, MountainCar, LunarLander; :mod:`acpstudy.discrete`)
+follow the same rule: their G_tar is the zoo's PPO score; their default ``n_exp`` is 1,000 steps.
+
 The expert algorithm is the zoo algorithm (PPO, SAC, TD3 or TQC) with the best benchmark score
 for the task, else PPO where the zoo tunes PPO for it, else SAC with the zoo's defaults. The
 Fetch tasks use TQC with HER, as the zoo does.
@@ -26,13 +29,13 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
-from gymnasium import spaces
 
 from .config import PPOConfig, check_positive, check_positive_int, replace
 from .errors import TaskError
 from .zoo import OFF_POLICY, ppo_config, task_name, zoo_entry
 
 __all__ = [
+    "DISCRETE_TASKS",
     "PAPER_TASKS",
     "TaskSpec",
     "get_task",
@@ -59,6 +62,13 @@ PAPER_TASKS = (
     "FetchReach-v4",
 )
 
+#: Discrete-action classic-control tasks (issue 16, beyond the paper), with the zoo's PPO
+#: hyperparameters and benchmark scores. LunarLander needs the ``box2d`` package.
+DISCRETE_TASKS = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "LunarLander-v3")
+
+#: Default n_exp for the tasks outside the paper's Table I: a few episodes of the expert.
+_DEFAULT_N_EXP = 1000
+
 # Reward bounds |r_t| <= r_max. Exact where Gymnasium's reward function is bounded; for the
 # locomotion tasks, whose forward-velocity term is unbounded, a bound on healthy reward plus
 # weighted speed that the zoo's best agents stay under (their 1000-step returns / 1000 per step).
@@ -78,6 +88,10 @@ _R_MAX: dict[str, tuple[float, str]] = {
     "FetchPickAndPlace": (1.0, "sparse: -1 per step off goal"),
     "FetchSlide": (1.0, "sparse: -1 per step off goal"),
     "FetchReach": (1.0, "sparse: -1 per step off goal"),
+    "CartPole": (1.0, "reward is exactly 1 per step upright"),
+    "Acrobot": (1.0, "-1 per step until the goal height, 0 there"),
+    "MountainCar": (1.0, "-1 per step until the flag"),
+    "LunarLander": (100.0, "landing +100 or crash -100 dominate; shaping and engine terms per step are smaller"),
 }
 
 # The zoo tunes no PPO for the Fetch tasks. Fine-tuning there uses SB3's PPO defaults with the
@@ -184,6 +198,7 @@ class TaskSpec:
     r_max_note: str = ""
     target_note: str = ""
     in_paper: bool = False
+    discrete: bool = False  #: a Discrete action space: categorical actor (acpstudy.discrete)
 
     def __post_init__(self) -> None:
         check_positive_int("time_limit", self.time_limit)
@@ -234,6 +249,7 @@ class TaskSpec:
             "expert_algo": self.expert_algo,
             "n_exp": self.n_exp,
             "goal_conditioned": self.goal_conditioned,
+            "actions": "discrete" if self.discrete else "box",
             "ppo_source": self.ppo.source,
         }
 
@@ -261,10 +277,38 @@ def _paper_spec(env_id: str) -> TaskSpec:
     )
 
 
+def _discrete_spec(env_id: str) -> TaskSpec:
+    """A discrete-action task: T from Gymnasium's registry (no environment is made, so the
+    entry exists even where LunarLander's box2d is missing), G_tar by the same rule as above."""
+    import gymnasium as gym
+
+    name = task_name(env_id)
+    algo = _expert_algo(name)
+    target, source = _target(name, env_id, algo)
+    r_max, r_note = _R_MAX[name]
+    spec = gym.spec(env_id)
+    assert spec.max_episode_steps is not None  # every classic-control task has one
+    return TaskSpec(
+        env_id=env_id,
+        time_limit=int(spec.max_episode_steps),
+        r_max=r_max,
+        r_max_note=r_note,
+        target_return=target,
+        target_source=source,
+        expert_algo=algo,
+        n_exp=_DEFAULT_N_EXP,
+        ppo=ppo_config(env_id),
+        discrete=True,
+    )
+
+
 @functools.cache
 def registry() -> dict[str, TaskSpec]:
-    """The paper's 15 tasks by env id."""
-    return {env_id: _paper_spec(env_id) for env_id in PAPER_TASKS}
+    """The paper's 15 tasks, then the discrete-action tasks, by env id."""
+    return {
+        **{env_id: _paper_spec(env_id) for env_id in PAPER_TASKS},
+        **{env_id: _discrete_spec(env_id) for env_id in DISCRETE_TASKS},
+    }
 
 
 def get_task(env_id: str, *, target_return: float | None = None, r_max: float | None = None) -> TaskSpec:
@@ -292,13 +336,10 @@ def get_task(env_id: str, *, target_return: float | None = None, r_max: float | 
         raise TaskError(f"task {env_id!r} has no time limit (max_episode_steps); acpstudy needs one")
     if target_return is None:
         raise TaskError(f"task {env_id!r} is not in acpstudy's registry: give its target return with --target")
+    from .discrete import check_action_space, is_discrete
     from .envs import action_space_of, has_dict_observations
 
-    if not isinstance(action_space_of(env_id), spaces.Box):
-        raise TaskError(
-            f"task {env_id!r} has a {type(action_space_of(env_id)).__name__} action space; acpstudy's "
-            "pipelines need a continuous (Box) one (a Gaussian actor, as in the paper)"
-        )
+    check_action_space(action_space_of(env_id), env_id)
 
     algo = "ppo" if zoo_entry("ppo", env_id) is not None else "sac"
     return TaskSpec(
@@ -312,4 +353,5 @@ def get_task(env_id: str, *, target_return: float | None = None, r_max: float | 
         n_exp=1000,
         ppo=ppo_config(env_id),
         goal_conditioned=has_dict_observations(env_id),
+        discrete=is_discrete(action_space_of(env_id)),
     )

@@ -38,9 +38,11 @@ _ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "leaky_relu": lambda x: np.where(x > 0, x, 0.01 * x),
     "identity": lambda x: x,
 }
-#: How the last layer's output becomes an action: clipped to the box (a Gaussian mean), or
-#: squashed by tanh and rescaled to the box (SAC, TQC, TD3).
-_OUTPUTS = ("clip", "tanh")
+#: How the last layer's output becomes an action: clipped to the box (a Gaussian mean),
+#: squashed by tanh and rescaled to the box (SAC, TQC, TD3), or the index of the largest logit
+#: (a categorical PPO actor of a Discrete task; ``low`` then holds the space's ``start``, once
+#: per logit).
+_OUTPUTS = ("clip", "tanh", "argmax")
 _FORMAT = "acpstudy-actor-1"
 
 
@@ -103,7 +105,8 @@ class ActorNet:
         return x
 
     def __call__(self, obs: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
-        """Deterministic actions (n, *action_shape) for a batch of raw observations."""
+        """Deterministic actions (n, *action_shape) for a batch of raw observations ((n,) integer
+        indices for a Discrete task)."""
         x = self.flatten(obs)
         if self.obs_mean is not None and self.obs_var is not None:
             x = np.clip((x - self.obs_mean) / np.sqrt(self.obs_var + self.epsilon), -self.clip_obs, self.clip_obs)
@@ -111,6 +114,8 @@ class ActorNet:
         for w, b in zip(self.weights[:-1], self.biases[:-1]):
             x = act(x @ w + b)
         x = x @ self.weights[-1] + self.biases[-1]
+        if self.output == "argmax":  # a Discrete action: (n,) integer indices
+            return (np.argmax(x, axis=1) + self.low[0]).astype(np.int64)
         if self.output == "tanh":
             x = self.low + 0.5 * (np.clip(np.tanh(x), -1.0, 1.0) + 1.0) * (self.high - self.low)
         else:
@@ -179,8 +184,13 @@ class ActorNet:
 def actor_from_model(model: Any, vec_normalize: Any = None) -> ActorNet:
     """The deterministic actor of an SB3, sb3-contrib or SBX model, with its normalisation."""
     space = model.action_space
-    if not isinstance(space, spaces.Box):
-        raise ExpertError(f"experts need a continuous (Box) action space, got {type(space).__name__}")
+    if isinstance(space, spaces.Discrete):
+        low = np.full(int(space.n), float(space.start))
+        high = np.full(int(space.n), float(space.start + space.n - 1))
+    elif isinstance(space, spaces.Box):
+        low, high = np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64)
+    else:
+        raise ExpertError(f"experts need a Box or Discrete action space, got {type(space).__name__}")
     obs_space = model.observation_space
     keys = tuple(obs_space.spaces) if isinstance(obs_space, spaces.Dict) else ()
     if type(model).__module__.startswith("sbx"):
@@ -197,8 +207,8 @@ def actor_from_model(model: Any, vec_normalize: Any = None) -> ActorNet:
         biases=tuple(biases),
         activation=activation,
         output=output,
-        low=np.asarray(space.low, dtype=np.float64),
-        high=np.asarray(space.high, dtype=np.float64),
+        low=low,
+        high=high,
         obs_keys=keys,
         obs_mean=mean,
         obs_var=var,
@@ -263,7 +273,8 @@ def _from_torch(model: Any) -> tuple[list[np.ndarray], list[np.ndarray], str, st
             raise ExpertError("squashed-output (gSDE) PPO experts are not supported")
         w, b, acts = _torch_layers(policy.mlp_extractor.policy_net)
         w2, b2, _ = _torch_layers([policy.action_net])
-        weights, biases, output = w + w2, b + b2, "clip"
+        output = "argmax" if isinstance(model.action_space, spaces.Discrete) else "clip"
+        weights, biases = w + w2, b + b2
     elif hasattr(policy, "actor") and hasattr(policy.actor, "latent_pi"):  # SAC / TQC
         actor = policy.actor
         if getattr(actor, "use_sde", False):

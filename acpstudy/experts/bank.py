@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ExpertError
-from ..tasks import PAPER_TASKS, get_task
+from ..tasks import DISCRETE_TASKS, PAPER_TASKS, get_task
 from .record import META_FILE, ExpertConfig, ExpertInfo
 from .store import bank_dir, expert_fingerprint, save_atomically, train_expert
 
@@ -67,11 +67,11 @@ def _default_bank() -> Path:
 
 
 def bank_entries(bank: Path | None = None, config: ExpertConfig | None = None) -> list[BankEntry]:
-    """Every paper task with what the bank holds for it."""
+    """Every registry task (the paper's, then the discrete ones) with what the bank holds for it."""
     bank = bank or _default_bank()
     config = config or ExpertConfig()
     rows = []
-    for env_id in PAPER_TASKS:
+    for env_id in (*PAPER_TASKS, *DISCRETE_TASKS):
         task = get_task(env_id)
         algo = config.algo or task.expert_algo
         folder, snap = bank / env_id, bank / ".snapshots" / env_id

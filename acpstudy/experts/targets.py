@@ -30,6 +30,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..config import check_fraction
+from ..discrete import middle_action
 from ..errors import ConfigError
 from ..evaluation import VectorEvaluator
 from ..tasks import TaskSpec
@@ -43,7 +44,8 @@ def random_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float
 
 
 def centre_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
-    """Mean return of the constant action at the centre of the action box (zero torques)."""
+    """Mean return of the constant action at the centre of the action box (zero torques); for a
+    Discrete task, of the middle action ``start + K // 2`` (Acrobot, MountainCar: no torque, no push)."""
     return _trivial_policy_return(task, centre=True, episodes=episodes, seed=seed)
 
 
@@ -56,8 +58,16 @@ def _trivial_policy_return(task: TaskSpec, *, centre: bool, episodes: int, seed:
     with VectorEvaluator(task.env_id, n_episodes=episodes, seed=seed, flatten=not task.goal_conditioned) as ev:
         rng = np.random.default_rng(seed)
         space = ev.action_space
+        if isinstance(space, spaces.Discrete):  # the middle index, or uniform indices
+            start, k, mid = int(space.start), int(space.n), middle_action(space)
+
+            def act_discrete(obs: Any) -> np.ndarray:
+                n = len(obs)
+                return np.full(n, mid, dtype=np.int64) if centre else rng.integers(start, start + k, size=n)
+
+            return ev.evaluate(act_discrete).mean
         if not isinstance(space, spaces.Box):
-            raise ConfigError(f"{task.env_id} has no continuous action space")
+            raise ConfigError(f"{task.env_id} has neither a continuous nor a discrete action space")
         middle = ((space.low + space.high) / 2).astype(np.float32)
 
         def act(obs: Any) -> np.ndarray:
