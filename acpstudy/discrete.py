@@ -98,4 +98,4 @@ def expert_action_probability(policy: ActorCriticPolicy, obs: th.Tensor, actions
     with th.no_grad():
         probs = policy.get_distribution(obs).distribution.probs  # type: ignore[union-attr]
         picked = probs.gather(1, _indices(policy, actions)[:, None]).squeeze(1)
-    return picked.cpu().numpy()
+    return np.asarray(picked.cpu().numpy(), dtype=np.float64)

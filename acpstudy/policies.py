@@ -5,8 +5,9 @@ through its own seam (``get_distribution``, ``predict_values``, ``evaluate_actio
 
 Residual architecture (paper, Sec. Residual Model Architecture): the actor is a backbone MLP
 ``s -> z`` and a decision head MLP ``[z, s] -> latent``, followed by SB3's linear ``action_net``
-to the action mean (for a discrete action space: to the logits of a categorical head). BC trains all of it; during fine-tuning the backbone stays frozen, so the
-head keeps direct access to the observation through the residual connection.
+to the action mean (for a discrete action space: to the logits of a categorical head). BC trains
+all of it; during fine-tuning the backbone stays frozen, so the head keeps direct access to the
+observation through the residual connection.
 """
 
 from __future__ import annotations
@@ -105,8 +106,8 @@ def policy_spec(
 
     NP keeps the zoo's network exactly. Pretrained methods use ReLU MLPs of the zoo's sizes (the
     paper: "feedforward networks with ReLU activations ... sized as the zoo's defaults") and
-    start from the BC log-std (``e^-2``; a categorical policy has none and ignores it); the residual head defaults to one layer as wide as the
-    backbone's last.
+    start from the BC log-std (``e^-2``; a categorical policy has none and ignores it); the
+    residual head defaults to one layer as wide as the backbone's last.
     """
     kwargs = ppo.policy_kwargs()
     if not pretrained:

@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
-
 from .config import PPOConfig, check_positive, check_positive_int, replace
 from .errors import TaskError
 from .zoo import OFF_POLICY, ppo_config, task_name, zoo_entry
