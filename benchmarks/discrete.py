@@ -39,16 +39,25 @@ def _budgets(items: list[str]) -> dict[str, int]:
     return out
 
 
-def _run(env_id: str, method: str, seed: int, budget: int | None) -> dict[str, Any]:
-    from acpstudy.pipelines import PipelineConfig, run_pipeline
+def _config(env_id: str, method: str, seed: int, budget: int | None, params: dict[str, str]) -> Any:
+    from acpstudy.params import apply_params
+    from acpstudy.pipelines import PipelineConfig
     from acpstudy.tasks import get_task
 
     config = PipelineConfig(task=get_task(env_id), method=method, seed=seed,  # type: ignore[arg-type]
                             **({"budget": budget} if budget else {}))
+    return apply_params(config, params)
+
+
+def _run(env_id: str, method: str, seed: int, budget: int | None, params: dict[str, str]) -> dict[str, Any]:
+    from acpstudy.pipelines import run_pipeline
+
+    config = _config(env_id, method, seed, budget, params)
     result = run_pipeline(config)
     d = result.to_dict()
     row = {k: d[k] for k in _KEEP}
     row["budget"] = config.budget
+    row["params"] = params
     row["curve"] = d["curve"]
     return row
 
@@ -71,6 +80,7 @@ def write_table(rows: list[dict[str, Any]], out: Path, command: str) -> None:
         "`runs.jsonl`.",
         f"Git revision(s) of the runs: {', '.join(revs)}.",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in sorted(prov.get("versions", {}).items())) + ".",
+        "Parameters set: " + ("; ".join(sorted({json.dumps(r.get("params", {})) for r in rows})) or "none") + ".",
         "",
         "n_tot = n_exp + n_rol + n_fro + n_fine (means over the seeds; a run that did not reach G_tar",
         "counts its whole budget, so its mean is a lower bound). Evaluation steps are not counted.",
@@ -104,30 +114,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--task", action="append", dest="tasks", help="default: all three")
     parser.add_argument("--method", action="append", dest="methods", help="default: np, ap, pirl, acp")
     parser.add_argument("--budget", action="append", default=[], metavar="TASK=N", help="fine-tuning budget")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="a pipeline parameter (acpstudy params), for every run")
     args = parser.parse_args(argv)
     import torch
 
     torch.set_num_threads(1)
     budgets = _budgets(args.budget)
+    params = dict(item.split("=", 1) for item in args.set)
     args.out.mkdir(parents=True, exist_ok=True)
     log = args.out / "runs.jsonl"
     rows = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
-    done = {(r["env_id"], r["method"], r["seed"], r["budget"]) for r in rows}
+    done = {(r["env_id"], r["method"], r["seed"], r["budget"], json.dumps(r.get("params", {}), sort_keys=True))
+            for r in rows}
     command = "nice -n 10 .venv/bin/python benchmarks/discrete.py " + shlex.join(argv if argv is not None
                                                                                  else sys.argv[1:])
     for task in args.tasks or TASKS:
         for method in args.methods or METHODS:
             for seed in range(args.seeds):
                 budget = budgets.get(task)
-                from acpstudy.pipelines import PipelineConfig
-                from acpstudy.tasks import get_task
-
-                resolved = PipelineConfig(task=get_task(task), method=method,  # type: ignore[arg-type]
-                                          **({"budget": budget} if budget else {})).budget
-                if (task, method, seed, resolved) in done:
+                resolved = _config(task, method, seed, budget, params).budget
+                if (task, method, seed, resolved, json.dumps(params, sort_keys=True)) in done:
                     continue
                 t0 = time.perf_counter()
-                row = _run(task, method, seed, budget)
+                row = _run(task, method, seed, budget, params)
                 row["command"] = command
                 with log.open("a") as fh:
                     fh.write(json.dumps(row) + "\n")
