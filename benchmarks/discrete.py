@@ -84,10 +84,12 @@ def write_table(rows: list[dict[str, Any]], out: Path, command: str) -> None:
         "",
         "n_tot = n_exp + n_rol + n_fro + n_fine (means over the seeds; a run that did not reach G_tar",
         "counts its whole budget, so its mean is a lower bound). Evaluation steps are not counted.",
+        "Returns are 30-episode means of the deterministic policy: at step 0 (pretrained), the best",
+        "evaluation, and the last one (means over the seeds).",
         "",
         "| task | G_tar | method | reached | n_tot mean | n_tot median | n_tot min-max | n_exp | n_rol | n_fro | "
-        "n_fine | pretrained return | n_tot per seed |",
-        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "n_fine | pretrained return | best return | final return | n_tot per seed |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for task in TASKS:
         for method in METHODS:
@@ -101,7 +103,9 @@ def write_table(rows: list[dict[str, Any]], out: Path, command: str) -> None:
                 task, f"{rs[0]['target']:g}", method.upper(), f"{sum(r['reached'] for r in rs)}/{len(rs)}",
                 _fmt(tot), f"{statistics.median(tot):,.0f}", f"{min(tot):,.0f}-{max(tot):,.0f}",
                 *(_fmt([r[k] for r in rs]) for k in ("n_exp", "n_rol", "n_fro", "n_fine")),
-                f"{statistics.fmean(pre):.1f}" if pre else "-", per_seed,
+                f"{statistics.fmean(pre):.1f}" if pre else "-",
+                f"{statistics.fmean(max(r['curve']['mean']) for r in rs):.1f}",
+                f"{statistics.fmean(r['final_return'] for r in rs):.1f}", per_seed,
             ]
             lines.append("| " + " | ".join(parts) + " |")
     (out / "table.md").write_text("\n".join(lines) + "\n")
