@@ -41,7 +41,6 @@ def _error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
             "unknown parameter 'bc.epoch'; did you mean bc.epochs",
         ),
         (["run", "--task", "HumanoidStandup-v5"], "no default target return"),
-        (["run", "--task", "CartPole-v1", "--target", "400"], "Discrete action space"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:

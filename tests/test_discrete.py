@@ -12,12 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch as th
+from gymnasium import spaces
 from stable_baselines3 import PPO
 
 from acpstudy.config import BCConfig, EvalConfig
 from acpstudy.data import Trajectories
-from acpstudy.discrete import action_dim, expert_action_probability
+from acpstudy.discrete import action_dim, check_action_space, expert_action_probability
 from acpstudy.envs import make_vec_env
+from acpstudy.errors import TaskError
 from acpstudy.evaluation import VectorEvaluator
 from acpstudy.experts import Expert, ExpertConfig, actor_from_model, centre_return, get_expert
 from acpstudy.finetune import FineTuneConfig, fine_tune
@@ -177,3 +179,8 @@ def test_acp_on_cartpole_reaches_g_tar_with_n_tot_the_sum_of_its_parts(
 def test_action_dim_counts_a_discrete_action_as_one_number(cp_task: TaskSpec) -> None:
     venv = make_vec_env(cp_task.env_id, n_envs=1, seed=0)
     assert action_dim(venv.action_space) == 1
+
+
+def test_other_action_spaces_are_refused_in_one_line() -> None:
+    with pytest.raises(TaskError, match="MultiDiscrete action space; .* or a Discrete one"):
+        check_action_space(spaces.MultiDiscrete([2, 3]), "Toy-v0")

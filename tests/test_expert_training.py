@@ -24,7 +24,7 @@ from acpstudy.experts import (
     train_expert,
 )
 from acpstudy.experts.snapshots import read_disk_snapshot
-from acpstudy.tasks import PAPER_TASKS, get_task
+from acpstudy.tasks import DISCRETE_TASKS, PAPER_TASKS, get_task
 
 IP = "InvertedPendulum-v5"
 
@@ -150,7 +150,7 @@ def test_the_experts_command_lists_every_paper_task() -> None:
     out = subprocess.run([sys.executable, "-m", "acpstudy", "experts", "--json"], capture_output=True, text=True,
                          check=True).stdout
     rows = json.loads(out)
-    assert [r["task"] for r in rows] == list(PAPER_TASKS)
+    assert [r["task"] for r in rows] == [*PAPER_TASKS, *DISCRETE_TASKS]
     assert {"task", "algo", "return", "target", "normalised", "in_window", "sha256"} <= set(rows[0])
     ip = next(r for r in rows if r["task"] == IP)
     assert ip["status"] == "shipped" and ip["in_window"] and 0.65 <= ip["normalised"] <= 0.75 and ip["episodes"] >= 100

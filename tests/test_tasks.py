@@ -3,11 +3,11 @@ from __future__ import annotations
 import pytest
 
 from acpstudy.errors import TaskError
-from acpstudy.tasks import PAPER_TASKS, get_task, paper_table, registry
+from acpstudy.tasks import DISCRETE_TASKS, PAPER_TASKS, get_task, paper_table, registry
 
 
 def test_the_registry_holds_the_papers_15_tasks() -> None:
-    assert len(PAPER_TASKS) == 15 and set(registry()) == set(PAPER_TASKS)
+    assert len(PAPER_TASKS) == 15 and set(registry()) == set(PAPER_TASKS) | set(DISCRETE_TASKS)
     fetch = [t for t in registry().values() if t.goal_conditioned]
     assert sorted(t.name for t in fetch) == ["FetchPickAndPlace", "FetchPush", "FetchReach", "FetchSlide"]
     assert all(t.env_id.endswith("-v4") for t in fetch)
@@ -64,8 +64,8 @@ def test_user_overrides_and_other_gymnasium_tasks() -> None:
     assert pendulum.time_limit == 200 and pendulum.target_return == -200.0 and pendulum.r_max == 16.3
     with pytest.raises(TaskError, match="give its target return"):
         get_task("Pendulum-v1")
-    with pytest.raises(TaskError, match="Discrete action space"):
-        get_task("CartPole-v1", target_return=400.0)
+    # Discrete tasks are accepted since issue 16 (tests/test_discrete.py).
+    assert get_task("CartPole-v1", target_return=400.0).target_source == "user"
 
 
 def test_unknown_task_suggests_close_names() -> None:
