@@ -68,7 +68,42 @@ def _fmt(values: list[float]) -> str:
     return f"{statistics.fmean(values):,.0f}"
 
 
-def write_table(rows: list[dict[str, Any]], out: Path, command: str) -> None:
+def steps_to(row: dict[str, Any], goal: float) -> int | None:
+    """n_tot had G_tar been ``goal``: n_exp + n_rol + the training steps (n_fro + n_fine) of the
+    first evaluation at or above it (None: never). Read off the recorded curve, evaluated every
+    1,000 steps as for G_tar, so it is what a run with that target would have counted."""
+    for steps, mean in zip(row["curve"]["steps"], row["curve"]["mean"]):
+        if mean >= goal:
+            return int(row["n_exp"] + row["n_rol"] + steps)
+    return None
+
+
+def _secondary(rows: list[dict[str, Any]], goals: dict[str, float]) -> list[str]:
+    if not goals:
+        return []
+    lines = [
+        "",
+        "## Lower targets, read off the same runs",
+        "",
+        "Where no method reaches the zoo's score within the budget, n_tot had G_tar been lower",
+        "(first evaluation at or above it; `steps_to` in the script). Same runs, nothing re-run.",
+        "",
+        "| task | target | method | reached | n_tot mean (reached runs) | n_tot per seed |",
+        "|---|---:|---|---:|---:|---|",
+    ]
+    for task, goal in goals.items():
+        for method in METHODS:
+            rs = sorted((r for r in rows if r["env_id"] == task and r["method"] == method), key=lambda r: r["seed"])
+            if not rs:
+                continue
+            got = [steps_to(r, goal) for r in rs]
+            hits = [float(g) for g in got if g is not None]
+            lines.append(f"| {task} | {goal:g} | {method.upper()} | {len(hits)}/{len(rs)} | {_fmt(hits)} | "
+                         + ", ".join("-" if g is None else f"{g:,}" for g in got) + " |")
+    return lines
+
+
+def write_table(rows: list[dict[str, Any]], out: Path, command: str, goals: dict[str, float] | None = None) -> None:
     """``table.md``: per task and method, runs reaching G_tar and the step breakdown (means)."""
     prov = rows[0]["provenance"] if rows else {}
     revs = sorted({str(r["provenance"].get("git_revision", "?")) for r in rows})
@@ -108,6 +143,7 @@ def write_table(rows: list[dict[str, Any]], out: Path, command: str) -> None:
                 f"{statistics.fmean(r['final_return'] for r in rs):.1f}", per_seed,
             ]
             lines.append("| " + " | ".join(parts) + " |")
+    lines += _secondary(rows, goals or {})
     (out / "table.md").write_text("\n".join(lines) + "\n")
 
 
@@ -118,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--task", action="append", dest="tasks", help="default: all three")
     parser.add_argument("--method", action="append", dest="methods", help="default: np, ap, pirl, acp")
     parser.add_argument("--budget", action="append", default=[], metavar="TASK=N", help="fine-tuning budget")
+    parser.add_argument("--also-target", action="append", default=[], metavar="TASK=G",
+                        help="also tabulate n_tot to this lower target, read off the runs' curves")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="a pipeline parameter (acpstudy params), for every run")
     args = parser.parse_args(argv)
@@ -126,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     budgets = _budgets(args.budget)
     params = dict(item.split("=", 1) for item in args.set)
+    goals = {t: float(g) for t, g in (item.split("=", 1) for item in args.also_target)}
     args.out.mkdir(parents=True, exist_ok=True)
     log = args.out / "runs.jsonl"
     rows = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
@@ -148,8 +187,8 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(row)
                 print(f"{task} {method} seed {seed}: n_tot {row['n_tot']:,} reached {row['reached']} "
                       f"({time.perf_counter() - t0:.0f} s)", flush=True)
-                write_table(rows, args.out, command)
-    write_table(rows, args.out, command)
+                write_table(rows, args.out, command, goals)
+    write_table(rows, args.out, command, goals)
     return 0
 
 
