@@ -111,8 +111,8 @@ def write_table(rows: list[dict[str, Any]], out: Path, command: str, goals: dict
     lines = [
         "# NP, AP, PIRL and ACP on discrete-action tasks",
         "",
-        "Produced by " + " and ".join(f"`{c}`" for c in commands) + " (`benchmarks/discrete.py`); runs in "
-        "`runs.jsonl`.",
+        "Runs produced by " + " and ".join(f"`{c}`" for c in commands) + " (`benchmarks/discrete.py`), "
+        f"in `runs.jsonl`; this table written by `{command}`.",
         f"Git revision(s) of the runs: {', '.join(revs)}.",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in sorted(prov.get("versions", {}).items())) + ".",
         "Parameters set: " + ("; ".join(sorted({json.dumps(r.get("params", {})) for r in rows})) or "none") + ".",
