@@ -41,11 +41,12 @@ def _budgets(items: list[str]) -> dict[str, int]:
 
 def _config(env_id: str, method: str, seed: int, budget: int | None, params: dict[str, str]) -> Any:
     from acpstudy.params import apply_params
-    from acpstudy.pipelines import PipelineConfig
+    from acpstudy.pipelines import Method, PipelineConfig
     from acpstudy.tasks import get_task
 
-    config = PipelineConfig(task=get_task(env_id), method=method, seed=seed,  # type: ignore[arg-type]
-                            **({"budget": budget} if budget else {}))
+    config = PipelineConfig(task=get_task(env_id), method=Method(method), seed=seed)
+    if budget:
+        config = apply_params(config, {"budget": budget})
     return apply_params(config, params)
 
 

@@ -115,7 +115,7 @@ class ActorNet:
             x = act(x @ w + b)
         x = x @ self.weights[-1] + self.biases[-1]
         if self.output == "argmax":  # a Discrete action: (n,) integer indices
-            return (np.argmax(x, axis=1) + self.low[0]).astype(np.int64)
+            return np.asarray(np.argmax(x, axis=1) + self.low[0], dtype=np.int64)
         if self.output == "tanh":
             x = self.low + 0.5 * (np.clip(np.tanh(x), -1.0, 1.0) + 1.0) * (self.high - self.low)
         else:
