@@ -40,7 +40,7 @@ def format_result(r: PipelineResult) -> str:
     walls = r.wall_seconds
     rows: list[list[object]] = [
         ["n_exp", r.n_exp, walls.get("demonstrations"), _expert_note(r)],
-        ["n_rol", r.n_rol, walls.get("rollouts"), f"rollouts to T_ext = {r.t_ext:,}" if r.t_ext else ""],
+        ["n_rol", r.n_rol, walls.get("rollouts"), f"rollouts, episodes up to T_ext = {r.t_ext:,}" if r.t_ext else ""],
         ["n_fro", r.n_fro, None, "PIRL: actor frozen" if r.method == "pirl" else ""],
         ["n_fine", r.n_fine, walls.get("finetune"), "PPO fine-tuning"],
         ["n_tot", r.n_tot, None, "n_exp + n_rol + n_fro + n_fine"],
@@ -55,6 +55,12 @@ def format_result(r: PipelineResult) -> str:
     returns = f"return: final {r.final_return:.1f}"
     if r.pretrained_return is not None:
         returns = f"return: pretrained {r.pretrained_return:.1f} -> final {r.final_return:.1f}"
+    if r.critic_targets is not None:
+        ev = r.critic_heldout_ev
+        returns += (
+            f"\ncritic: {r.critic_targets['kept']:,} of {r.n_rol:,} rollout steps as targets, explained "
+            f"variance on held-out episodes {'-' if ev is None else f'{ev:.2f}'}"
+        )
     return f"{head}\n{table}\n{returns}"
 
 

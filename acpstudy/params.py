@@ -171,13 +171,16 @@ def _section(config: Any, section: str) -> Any:
 
 
 def read_param(config: Any, name: str) -> Any:
-    """The value of the named parameter in ``config`` (a ``PipelineConfig``); ``tau`` and
-    ``n_exp`` are the values in effect (the task's defaults where none is set)."""
+    """The value of the named parameter in ``config`` (a ``PipelineConfig``); ``tau``, ``n_exp``,
+    ``obs_min_std`` and the ``ppo`` and ``guard`` sections are the values in effect (the task's
+    or method's defaults where none is set)."""
     lookup(name)
     if name == "tau":
         return config.tolerance
     if name == "n_exp":
         return config.expert_steps
+    if name == "obs_min_std":
+        return config.min_std
     if "." in name:
         section, field = name.split(".", 1)
         return getattr(_section(config, section), field)

@@ -32,6 +32,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecNormalize
 
+from .bc_cache import cached_behavioural_cloning
 from .config import BCConfig, CriticConfig, EvalConfig, GuardConfig, PPOConfig, check_fraction, check_positive_int
 from .data import Trajectories, extended_step_limit
 from .envs import make_vec_env
@@ -41,7 +42,7 @@ from .experts import Expert, ExpertConfig, collect_demonstrations, get_expert
 from .finetune import CurvePoint, FineTuneConfig, Reporter, UpdateStats, fine_tune
 from .normalization import Normalizer, observation_statistics, return_statistics, wrap_vec_normalize
 from .policies import build_policy, policy_spec
-from .pretraining import FitReport, behavioural_cloning, critic_targets, pretrain_critic, rollout_policy
+from .pretraining import FitReport, critic_targets, pretrain_critic, rollout_policy
 from .provenance import collect_provenance
 from .seeding import stage_seeds, torch_threads
 from .tasks import TaskSpec
@@ -87,8 +88,8 @@ class PipelineConfig:
     residual: bool = True  #: ACP ablation switch
     head_arch: tuple[int, ...] | None = None  #: residual head's hidden layers (None: one, backbone-wide)
     freeze_obs_stats: bool = True  #: keep pretraining's observation statistics during fine-tuning
-    #: floor of the per-dimension std of the demonstration statistics (0: none)
-    obs_min_std: float = 0.0
+    #: floor of the per-dimension std of the demonstration statistics (0: none; None: the task's)
+    obs_min_std: float | None = None
     pirl_threshold: float = 0.1
     pirl_window: int = 3  #: PIRL: moving average of this many value losses
     pirl_patience: int = 3  #: PIRL: consecutive updates the criterion must hold
@@ -116,7 +117,7 @@ class PipelineConfig:
         check_positive_int("pirl_patience", self.pirl_patience)
         if self.rollout_mode not in ROLLOUT_MODES:
             raise ConfigError(f"rollout_mode must be one of {', '.join(ROLLOUT_MODES)}, got {self.rollout_mode!r}")
-        if not (math.isfinite(self.obs_min_std) and self.obs_min_std >= 0):
+        if self.obs_min_std is not None and not (math.isfinite(self.obs_min_std) and self.obs_min_std >= 0):
             raise ConfigError(f"obs_min_std must be a finite number >= 0, got {self.obs_min_std!r}")
         if self.task.target_return is None:
             raise TaskError(f"{self.task.env_id} has no default target return ({self.task.target_note}); give one")
@@ -136,6 +137,11 @@ class PipelineConfig:
     @property
     def ppo_config(self) -> PPOConfig:
         return self.ppo if self.ppo is not None else self.task.ppo
+
+    @property
+    def min_std(self) -> float:
+        """The std floor in effect: the given one, else the task's (0.1 on InvertedDoublePendulum)."""
+        return self.obs_min_std if self.obs_min_std is not None else self.task.obs_min_std
 
     @property
     def guard_config(self) -> GuardConfig:
@@ -187,7 +193,7 @@ class PipelineConfig:
             "residual": self.uses_residual,
             "head_arch": list(self.head_arch) if self.head_arch else None,
             "freeze_obs_stats": self.freeze_obs_stats,
-            "obs_min_std": self.obs_min_std,
+            "obs_min_std": self.min_std,
             "pirl_threshold": self.pirl_threshold if self.method is Method.PIRL else None,
             "pirl_window": self.pirl_window if self.method is Method.PIRL else None,
             "pirl_patience": self.pirl_patience if self.method is Method.PIRL else None,
@@ -229,6 +235,8 @@ class PipelineResult:
     #: ACP: rollout steps kept as critic targets and left out (t >= T; tail too short after a cut)
     critic_targets: dict[str, int] | None = None
     early_updates: tuple[UpdateStats, ...] = ()  #: per-update PPO statistics of the first updates
+    #: BC's weights came from the cache (``acpstudy.bc_cache``): the same as a fit, not refitted
+    bc_cache_hit: bool = False
 
     @property
     def critic_heldout_ev(self) -> float | None:
@@ -321,7 +329,7 @@ def run_pipeline(
             expert_info = {"source": demonstrations.source}
 
     obs_rms = (
-        observation_statistics(demos.observations, min_std=config.obs_min_std)
+        observation_statistics(demos.observations, min_std=config.min_std)
         if (demos is not None and ppo.normalize_obs)
         else None
     )
@@ -337,10 +345,13 @@ def run_pipeline(
     policy = build_policy(policy_class, policy_kwargs, venv.observation_space, venv.action_space, seed=seeds["bc"])
 
     bc_report = critic_report = None
+    bc_cache_hit = False
     n_rol = 0
     if demos is not None:
         t0 = time.perf_counter()
-        bc_report = behavioural_cloning(policy, demos, Normalizer(obs_rms=obs_rms), config.bc, seed=seeds["bc"])
+        bc_report, bc_cache_hit = cached_behavioural_cloning(
+            policy, demos, Normalizer(obs_rms=obs_rms), config.bc, seed=seeds["bc"], cache_dir=cache
+        )
         walls["bc"] = time.perf_counter() - t0
     targets_summary = None
     if method is Method.ACP and config.n_rol > 0:
@@ -427,6 +438,7 @@ def run_pipeline(
         provenance=collect_provenance().to_dict(),
         expert=expert_info,
         bc=bc_report,
+        bc_cache_hit=bc_cache_hit,
         critic=critic_report,
         t_ext=config.t_ext if method is Method.ACP else None,
         pirl_value_losses=ft.value_losses if method is Method.PIRL else (),

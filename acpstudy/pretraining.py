@@ -66,6 +66,9 @@ class FitReport:
     validation_loss: float | None = None
     explained_variance: float | None = None
     validation_explained_variance: float | None = None
+    #: std of the held-out targets: explained variance is ill-conditioned when it is near zero
+    #: (a policy that never falls has near-constant returns)
+    validation_target_std: float | None = None
 
 
 @dataclass(frozen=True)
@@ -353,4 +356,5 @@ def pretrain_critic(
         validation_loss=best_loss if len(val) else None,
         explained_variance=train_ev,
         validation_explained_variance=val_ev,
+        validation_target_std=float(th.std(y[val], unbiased=False)) if len(val) else None,
     )

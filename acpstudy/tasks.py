@@ -97,6 +97,13 @@ _PUSHER_PPO = PPOConfig(
     source="acpstudy: the zoo's mujoco-defaults (normalize, SB3 PPO defaults); the zoo tunes no PPO for Pusher",
 )
 
+# Floors of the per-dimension std of the demonstration statistics (observation normalisation),
+# measured per task (benchmarks/results/idp_diagnosis/, benchmarks/results/finetune_guards/):
+# InvertedDoublePendulum's pole cosines have std 3e-4 in the demonstrations, and without a floor
+# its cloned actor scores 1.0-8.4k at step 0 instead of 8.4-9.3k. InvertedPendulum loses all it
+# learned with one (its pole angle, std 0.011, is what the actor must resolve): no floor elsewhere.
+_OBS_MIN_STD = {"InvertedDoublePendulum": 0.1}
+
 _TARGET_NOTES = {
     "HumanoidStandup": "no zoo score and no Gymnasium threshold; pass --target",
 }
@@ -184,6 +191,7 @@ class TaskSpec:
     r_max_note: str = ""
     target_note: str = ""
     in_paper: bool = False
+    obs_min_std: float = 0.0  #: default floor of the demonstration statistics' std (0: none)
 
     def __post_init__(self) -> None:
         check_positive_int("time_limit", self.time_limit)
@@ -235,6 +243,7 @@ class TaskSpec:
             "n_exp": self.n_exp,
             "goal_conditioned": self.goal_conditioned,
             "ppo_source": self.ppo.source,
+            "obs_min_std": self.obs_min_std,
         }
 
 
@@ -258,6 +267,7 @@ def _paper_spec(env_id: str) -> TaskSpec:
         ppo=_FETCH_PPO if fetch else ppo_config(env_id, fallback=_PUSHER_PPO if name == "Pusher" else None),
         goal_conditioned=fetch,
         in_paper=True,
+        obs_min_std=_OBS_MIN_STD.get(name, 0.0),
     )
 
 
