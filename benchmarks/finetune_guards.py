@@ -226,6 +226,25 @@ def _mean(xs: list[float]) -> float | None:
     return statistics.fmean(xs) if xs else None
 
 
+def _trivial(task: str) -> float | None:
+    """R_0 of the task (the better of random and zero actions, benchmarks/results/trivial_returns.json)."""
+    path = Path(__file__).parent / "results" / "trivial_returns.json"
+    for row in json.loads(path.read_text())["rows"] if path.exists() else []:
+        if row["task"] == task:
+            return max(row["random_actions"], row["zero_actions"])
+    return None
+
+
+def _held_fraction(r: dict[str, Any]) -> float | None:
+    """The lowest evaluation of the span as a fraction of the step-0 return, both measured from R_0
+    ((min - R_0) / (step-0 - R_0)): a plain ratio means nothing for negative returns (Reacher)."""
+    base = _trivial(r["task"])
+    start, low = r["curve"]["mean"][0], min(r["curve"]["mean"])
+    if base is None or start <= base:
+        return None
+    return (low - base) / (start - base)
+
+
 def report(args: argparse.Namespace) -> None:
     rows = _load(args.out / "runs.jsonl")
     lines = ["# Fine-tuning guards: measurement summary", "",
@@ -253,8 +272,9 @@ def report(args: argparse.Namespace) -> None:
     curves = [r for r in rows if r["kind"] == "curves"]
     if curves:
         lines += ["## The first fine-tuning steps", "",
-                  "Per seed: the lowest evaluation over the span as a fraction of the step-0 return "
-                  "(`held` = never below 90%), the first step at or above the real G_tar, the critic's "
+                  "Per seed: the lowest evaluation over the span as a fraction of the step-0 return, "
+                  "both measured from R_0 (the better of random and zero actions: "
+                  "(min - R_0) / (step-0 - R_0); `held` = never below 90%), the first step at or above the real G_tar, the critic's "
                   "explained variance on held-out rollout episodes (pretraining) and on PPO's first "
                   "rollout (SB3's `train/explained_variance` of update 1).", "",
                   "| task | method | preset | steps | step-0 return | min / step-0 per seed | held ≥ 90% | "
@@ -265,8 +285,7 @@ def report(args: argparse.Namespace) -> None:
             groups.setdefault((r["task"], r["variant"], r["preset"], r["steps"]), []).append(r)
         for (task, variant, preset, steps), rs in sorted(groups.items()):
             rs.sort(key=lambda r: r["seed"])
-            ratios = [min(r["curve"]["mean"]) / r["curve"]["mean"][0] if r["curve"]["mean"][0] > 0 else None
-                      for r in rs]
+            ratios = [_held_fraction(r) for r in rs]
             held = sum(1 for x in ratios if x is not None and x >= 0.9)
             lines.append(
                 f"| {task.split('-v')[0]} | {variant} | {preset} | {steps:,} | "

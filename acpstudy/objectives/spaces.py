@@ -208,7 +208,7 @@ def guards_group(task: TaskSpec) -> list[Dimension]:
         # categorical so that "off" (None, the default) is a value the default trial can enqueue
         Dimension("guard.target_kl", "categorical", choices=(None, 0.003, 0.01, 0.03, 0.1)),
         Dimension("guard.lr_warmup", "int", 0, 20),
-        Dimension("guard.actor_lr_scale", "log_float", 0.03, 1.0),
+        Dimension("guard.actor_lr_scale", "log_float", 0.01, 1.0),
         Dimension("guard.actor_frozen_updates", "int", 0, 20),
         Dimension("guard.normalize_advantage", "categorical", choices=(True, False)),
         Dimension("guard.log_std_trainable", "categorical", choices=(True, False)),
