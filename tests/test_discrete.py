@@ -169,7 +169,10 @@ def test_acp_on_cartpole_reaches_g_tar_with_n_tot_the_sum_of_its_parts(
     cache_dir: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("ACPSTUDY_CACHE", str(cache_dir))
-    r = _run_json(["run", "--task", "CartPole-v1", "--method", "acp", "--seed", "0", "--json"])
+    # guard.actor_lr_scale=1: the 0.03 default measured on InvertedDoublePendulum (issue 12) takes
+    # this run 567k steps and 7 minutes here (benchmarks/results/discrete/README.md); 62k without.
+    r = _run_json(["run", "--task", "CartPole-v1", "--method", "acp", "--seed", "0", "--set",
+                   "guard.actor_lr_scale=1", "--json"])
     assert r["reached"] and r["target"] == 500.0 and r["final_return"] >= 500.0
     assert r["n_exp"] == 1000 and r["n_rol"] == 1000 and r["t_ext"] > 500
     assert r["n_tot"] == r["n_exp"] + r["n_rol"] + r["n_fro"] + r["n_fine"]
