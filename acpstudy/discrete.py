@@ -17,7 +17,10 @@ changes, and only these:
   logits apart without bound (the greedy probability tends to 1, the entropy to 0: nothing left
   for PPO to explore, and the rollouts of ACP become the deterministic policy's); with ``eps``
   the optimum is exactly the smoothed target, a BC policy that takes the expert's action with
-  probability ``1 - eps (K - 1) / K`` and is no more certain than that.
+  probability ``1 - eps (K - 1) / K`` and is no more certain than that. Measured with ACP, 3 seeds
+  (``benchmarks/results/discrete/``): with ``eps = 0`` no Acrobot run got past -159 in 200k
+  steps, with 0.1 all reached -100 (the zoo's Acrobot PPO has no entropy bonus); CartPole and
+  MountainCar were within seed noise either way.
 * **Critic pretraining, the extended step limit, PIRL's freeze and the step accounting** do not
   depend on the action space and are unchanged.
 * **Experts** are PPO with the zoo's hyperparameters; their deterministic action is the argmax of
