@@ -230,13 +230,9 @@ class GuardConfig:
     which NP keeps), and the defaults are the ones measured best
     (``benchmarks/results/finetune_guards/``).
 
-    Measured there on InvertedDoublePendulum-v5 with the in-window expert (ACP, seeds 0-2, G_tar
-    within 20-30k fine-tuning steps): no guard reaches G_tar on 1 of 3 seeds; ``target_kl`` 0.01
-    or 0.003 changes nothing (one Adam step on the first minibatch already takes the policy from
-    8,746 to ~3,000, before any KL is measured); advantages left unnormalised change nothing
-    either (Adam's step does not scale with the gradient); the actor's learning rate at 0.1x
-    reaches on 2 of 3, at 0.03x on 3 of 3 (n_tot 22.4k, 11.7k, 13.4k). Hence the one guard on by
-    default: ``actor_lr_scale = 0.03``; the critic keeps the full rate.
+    The defaults here are all off (``GuardConfig() == GuardConfig.off()``); a task's measured
+    guards are its ``TaskSpec.guard`` (``acpstudy/tasks.py``: the actor at 0.03x the critic's
+    learning rate on InvertedDoublePendulum, nothing elsewhere).
     """
 
     #: SB3 PPO's ``target_kl``: an update stops once the approximate KL to the rollout policy
@@ -246,7 +242,7 @@ class GuardConfig:
     #: at u / lr_warmup of it); 0 or 1: no warm-up. The critic learns at the full rate throughout.
     lr_warmup: int = 0
     #: the actor's learning rate as a multiple of ``ppo.learning_rate`` (the critic's)
-    actor_lr_scale: float = 0.03
+    actor_lr_scale: float = 1.0
     #: the actor (mean and log-std) stays frozen for the first k updates while the critic adapts
     #: (PIRL's idea with a fixed length; those steps are n_fro)
     actor_frozen_updates: int = 0

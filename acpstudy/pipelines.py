@@ -95,7 +95,7 @@ class PipelineConfig:
     pirl_window: int = 3  #: PIRL: moving average of this many value losses
     pirl_patience: int = 3  #: PIRL: consecutive updates the criterion must hold
     ppo: PPOConfig | None = None  #: None: the task's (the zoo's)
-    #: fine-tuning guards (None: GuardConfig()'s measured defaults for AP, PIRL and ACP; none for NP)
+    #: fine-tuning guards (None: the task's measured ones, TaskSpec.guard, for AP, PIRL and ACP; none for NP)
     guard: GuardConfig | None = None
     bc: BCConfig = field(default_factory=BCConfig)
     critic: CriticConfig = field(default_factory=CriticConfig)
@@ -146,11 +146,11 @@ class PipelineConfig:
 
     @property
     def guard_config(self) -> GuardConfig:
-        """The guards in effect: the given ones, else the measured defaults for the pretrained
+        """The guards in effect: the given ones, else the task's measured guards for the pretrained
         methods and none for NP (PPO from scratch keeps the zoo's settings exactly)."""
         if self.guard is not None:
             return self.guard
-        return GuardConfig() if self.method.pretrained else GuardConfig.off()
+        return self.task.guard if self.method.pretrained else GuardConfig.off()
 
     @property
     def uses_extended_step_limit(self) -> bool:

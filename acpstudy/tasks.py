@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
-from .config import PPOConfig, check_positive, check_positive_int, replace
+from .config import GuardConfig, PPOConfig, check_positive, check_positive_int, replace
 from .errors import TaskError
 from .zoo import OFF_POLICY, ppo_config, task_name, zoo_entry
 
@@ -116,6 +116,16 @@ _PUSHER_PPO = PPOConfig(
 # its cloned actor scores 1.0-8.4k at step 0 instead of 8.4-9.3k. InvertedPendulum loses all it
 # learned with one (its pole angle, std 0.011, is what the actor must resolve): no floor elsewhere.
 _OBS_MIN_STD = {"InvertedDoublePendulum": 0.1}
+
+# Fine-tuning guards of the pretrained methods (AP, PIRL, ACP), measured per task with the
+# in-window experts (benchmarks/results/finetune_guards/summary.md). InvertedDoublePendulum: with
+# no guard, ACP reaches G_tar on 1 of 3 seeds within 20-30k fine-tuning steps (one Adam step takes
+# a 8,746 policy to ~3,000; target_kl, unnormalised advantages and a fixed log-std change nothing);
+# the actor at 0.03x the critic's learning rate reaches on 3 of 3. Elsewhere the guard costs more
+# than it saves: InvertedPendulum seed 2 reaches at 640 steps instead of 32, Hopper's ACP holds its
+# step-0 return without it (3/3 seeds), CartPole's ACP needs 565k steps with it against 62k without
+# (benchmarks/results/discrete/). No guard where none was measured to help.
+_GUARDS = {"InvertedDoublePendulum": GuardConfig(actor_lr_scale=0.03)}
 
 _TARGET_NOTES = {
     "HumanoidStandup": "no zoo score and no Gymnasium threshold; pass --target",
@@ -205,6 +215,8 @@ class TaskSpec:
     target_note: str = ""
     in_paper: bool = False
     obs_min_std: float = 0.0  #: default floor of the demonstration statistics' std (0: none)
+    #: default fine-tuning guards of AP, PIRL and ACP (NP always runs plain SB3 PPO)
+    guard: GuardConfig = field(default_factory=GuardConfig)
     discrete: bool = False  #: a Discrete action space: categorical actor (acpstudy.discrete)
 
     def __post_init__(self) -> None:
@@ -259,6 +271,7 @@ class TaskSpec:
             "actions": "discrete" if self.discrete else "box",
             "ppo_source": self.ppo.source,
             "obs_min_std": self.obs_min_std,
+            "guard": {k: v for k, v in vars(self.guard).items() if v != getattr(GuardConfig(), k)},
         }
 
 
@@ -283,6 +296,7 @@ def _paper_spec(env_id: str) -> TaskSpec:
         goal_conditioned=fetch,
         in_paper=True,
         obs_min_std=_OBS_MIN_STD.get(name, 0.0),
+        guard=_GUARDS.get(name, GuardConfig()),
     )
 
 

@@ -245,6 +245,15 @@ def _held_fraction(r: dict[str, Any]) -> float | None:
     return (low - base) / (start - base)
 
 
+def _mean_curve_fraction(rs: list[dict[str, Any]]) -> float | None:
+    """:func:`_held_fraction` of the seeds' mean curve (each carried to a common grid)."""
+    import numpy as np
+
+    grid = sorted({s for r in rs for s in r["curve"]["steps"]})
+    mean = np.mean([np.interp(grid, r["curve"]["steps"], r["curve"]["mean"]) for r in rs], axis=0)
+    return _held_fraction({"task": rs[0]["task"], "curve": {"mean": list(mean)}})
+
+
 def report(args: argparse.Namespace) -> None:
     rows = _load(args.out / "runs.jsonl")
     lines = ["# Fine-tuning guards: measurement summary", "",
@@ -274,12 +283,13 @@ def report(args: argparse.Namespace) -> None:
         lines += ["## The first fine-tuning steps", "",
                   "Per seed: the lowest evaluation over the span as a fraction of the step-0 return, "
                   "both measured from R_0 (the better of random and zero actions: "
-                  "(min - R_0) / (step-0 - R_0); `held` = never below 90%), the first step at or above the real G_tar, the critic's "
+                  "(min - R_0) / (step-0 - R_0); `held` = never below 90%), the same for the mean curve over "
+                  "the seeds, the first step at or above the real G_tar, the critic's "
                   "explained variance on held-out rollout episodes (pretraining) and on PPO's first "
                   "rollout (SB3's `train/explained_variance` of update 1).", "",
                   "| task | method | preset | steps | step-0 return | min / step-0 per seed | held ≥ 90% | "
-                  "first at G_tar | final return | EV held-out | EV first rollout |",
-                  "|---|---|---|---:|---|---|---:|---|---|---:|---:|"]
+                  "mean curve: min / step-0 | first at G_tar | final return | EV held-out | EV first rollout |",
+                  "|---|---|---|---:|---|---|---:|---:|---|---|---:|---:|"]
         groups = {}
         for r in curves:
             groups.setdefault((r["task"], r["variant"], r["preset"], r["steps"]), []).append(r)
@@ -287,10 +297,11 @@ def report(args: argparse.Namespace) -> None:
             rs.sort(key=lambda r: r["seed"])
             ratios = [_held_fraction(r) for r in rs]
             held = sum(1 for x in ratios if x is not None and x >= 0.9)
+            mean_ratio = _mean_curve_fraction(rs)
             lines.append(
                 f"| {task.split('-v')[0]} | {variant} | {preset} | {steps:,} | "
                 f"{', '.join(_fmt(r['curve']['mean'][0]) for r in rs)} | "
-                f"{', '.join(_fmt(x, 2) for x in ratios)} | {held}/{len(rs)} | "
+                f"{', '.join(_fmt(x, 2) for x in ratios)} | {held}/{len(rs)} | {_fmt(mean_ratio, 2)} | "
                 f"{', '.join(_fmt(r['first_at_target']) for r in rs)} | "
                 f"{', '.join(_fmt(r['curve']['mean'][-1]) for r in rs)} | "
                 f"{_fmt(_mean([r['critic_heldout_ev'] for r in rs]), 2)} | "

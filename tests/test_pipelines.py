@@ -145,6 +145,22 @@ def test_guards_are_named_parameters_recorded_in_the_config() -> None:
     assert make_config(task, "np", params={"guard.target_kl": 0.05}).guard_config.target_kl == 0.05
 
 
+def test_a_task_s_measured_guard_is_the_pretrained_methods_default() -> None:
+    from acpstudy.config import GuardConfig
+    from acpstudy.params import make_config
+
+    idp = get_task("InvertedDoublePendulum-v5")
+    assert idp.guard == GuardConfig(actor_lr_scale=0.03) and GuardConfig() == GuardConfig.off()
+    for method in ("ap", "pirl", "acp"):
+        assert make_config(idp, method).to_dict()["guard"]["actor_lr_scale"] == 0.03
+    assert make_config(idp, "np").guard_config == GuardConfig.off()
+    # a --set changes one guard and keeps the task's others
+    both = make_config(idp, "acp", params={"guard.target_kl": 0.01}).guard_config
+    assert (both.target_kl, both.actor_lr_scale) == (0.01, 0.03)
+    assert make_config(idp, "acp", params={"guard.actor_lr_scale": 1}).guard_config == GuardConfig.off()
+    assert make_config(get_task("Hopper-v5"), "acp").guard_config == GuardConfig.off()
+
+
 def test_tau_follows_the_gamma_ppo_uses() -> None:
     task = get_task("InvertedPendulum-v5")
     default = PipelineConfig(task=task, method="acp")
