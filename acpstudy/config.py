@@ -232,7 +232,7 @@ class GuardConfig:
 
     The defaults here are all off (``GuardConfig() == GuardConfig.off()``); a task's measured
     guards are its ``TaskSpec.guard`` (``acpstudy/tasks.py``: the actor at 0.03x the critic's
-    learning rate on InvertedDoublePendulum, nothing elsewhere).
+    learning rate on InvertedDoublePendulum and Hopper, nothing elsewhere).
     """
 
     #: SB3 PPO's ``target_kl``: an update stops once the approximate KL to the rollout policy

@@ -118,14 +118,18 @@ _PUSHER_PPO = PPOConfig(
 _OBS_MIN_STD = {"InvertedDoublePendulum": 0.1}
 
 # Fine-tuning guards of the pretrained methods (AP, PIRL, ACP), measured per task with the
-# in-window experts (benchmarks/results/finetune_guards/summary.md). InvertedDoublePendulum: with
-# no guard, ACP reaches G_tar on 1 of 3 seeds within 20-30k fine-tuning steps (one Adam step takes
-# a 8,746 policy to ~3,000; target_kl, unnormalised advantages and a fixed log-std change nothing);
-# the actor at 0.03x the critic's learning rate reaches on 3 of 3. Elsewhere the guard costs more
-# than it saves: InvertedPendulum seed 2 reaches at 640 steps instead of 32, Hopper's ACP holds its
-# step-0 return without it (3/3 seeds), CartPole's ACP needs 565k steps with it against 62k without
-# (benchmarks/results/discrete/). No guard where none was measured to help.
-_GUARDS = {"InvertedDoublePendulum": GuardConfig(actor_lr_scale=0.03)}
+# in-window experts (benchmarks/results/finetune_guards/summary.md; 3 seeds, the first 20k
+# fine-tuning steps). Only one guard is used: the actor at 0.03x the critic's learning rate.
+# InvertedDoublePendulum: with no guard ACP reaches G_tar on 1 of 3 seeds within 20-30k steps (one
+# Adam step takes a 8,746 policy to ~3,000; target_kl, unnormalised advantages or a fixed log-std
+# change nothing, freezing the actor for 5 updates only delays the fall), with it on 3 of 3; AP
+# with no guard ends near 300 on every seed (one touches G_tar at 256 steps first), with it
+# reaches on 3 of 3. Hopper: AP with no guard falls to 0.40 of its
+# step-0 return (mean curve), with it holds 0.98; ACP holds either way. Elsewhere the guard costs
+# more than it saves: Reacher holds better without it (2/3 seeds against 0/3), InvertedPendulum's
+# seed 2 reaches at 640 steps instead of 32, CartPole's ACP needs 565k steps with it against 62k
+# without (benchmarks/results/discrete/). No guard where none was measured to help.
+_GUARDS = {name: GuardConfig(actor_lr_scale=0.03) for name in ("InvertedDoublePendulum", "Hopper")}
 
 _TARGET_NOTES = {
     "HumanoidStandup": "no zoo score and no Gymnasium threshold; pass --target",

@@ -158,7 +158,7 @@ def test_a_task_s_measured_guard_is_the_pretrained_methods_default() -> None:
     both = make_config(idp, "acp", params={"guard.target_kl": 0.01}).guard_config
     assert (both.target_kl, both.actor_lr_scale) == (0.01, 0.03)
     assert make_config(idp, "acp", params={"guard.actor_lr_scale": 1}).guard_config == GuardConfig.off()
-    assert make_config(get_task("Hopper-v5"), "acp").guard_config == GuardConfig.off()
+    assert make_config(get_task("Reacher-v5"), "acp").guard_config == GuardConfig.off()
 
 
 def test_tau_follows_the_gamma_ppo_uses() -> None:
