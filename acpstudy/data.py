@@ -70,7 +70,8 @@ def discounted_returns(rewards: np.ndarray, episode_ends: np.ndarray, gamma: flo
 
 
 def _episode_ends(terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
-    return np.logical_or(terminated, truncated)
+    ended: np.ndarray = np.logical_or(terminated, truncated)
+    return ended
 
 
 @dataclass(frozen=True)

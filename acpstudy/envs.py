@@ -61,7 +61,7 @@ def make_env(env_id: str, *, max_episode_steps: int | None = None, flatten: bool
 
 
 @functools.cache
-def action_space_of(env_id: str) -> spaces.Space:
+def action_space_of(env_id: str) -> spaces.Space[Any]:
     env = make_env(env_id, flatten=False)
     try:
         return env.action_space

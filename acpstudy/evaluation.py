@@ -94,7 +94,7 @@ class VectorEvaluator:
 
 def _stack(batch: list[np.ndarray | dict[str, np.ndarray]]) -> np.ndarray | dict[str, np.ndarray]:
     if isinstance(batch[0], dict):
-        return {k: np.stack([b[k] for b in batch]) for k in batch[0]}  # type: ignore[index]
+        return {k: np.stack([b[k] for b in batch]) for k in batch[0]}
     return np.stack(batch)  # type: ignore[arg-type]
 
 

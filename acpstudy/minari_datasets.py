@@ -109,7 +109,7 @@ def load_minari(dataset_id: str, task: TaskSpec) -> Trajectories:
     )
 
 
-def _flat(observations: Any, space: spaces.Space) -> np.ndarray:
+def _flat(observations: Any, space: spaces.Space[Any]) -> np.ndarray:
     if isinstance(space, spaces.Dict):  # Minari stores dict observations as dicts of arrays
         n = len(next(iter(observations.values())))
         rows = [np.asarray(spaces.flatten(space, {k: observations[k][i] for k in space.spaces})) for i in range(n)]

@@ -65,10 +65,12 @@ class ResidualMlpExtractor(nn.Module):
         return self.forward_actor(features), self.forward_critic(features)
 
     def forward_actor(self, features: th.Tensor) -> th.Tensor:
-        return self.head(th.cat([self.backbone(features), features], dim=-1))
+        latent: th.Tensor = self.head(th.cat([self.backbone(features), features], dim=-1))
+        return latent
 
     def forward_critic(self, features: th.Tensor) -> th.Tensor:
-        return self.value_net(features)
+        latent: th.Tensor = self.value_net(features)
+        return latent
 
 
 class ResidualActorCriticPolicy(ActorCriticPolicy):
@@ -121,8 +123,8 @@ def policy_spec(
 def build_policy(
     policy_class: type[ActorCriticPolicy],
     policy_kwargs: dict[str, Any],
-    observation_space: gym.Space,
-    action_space: gym.Space,
+    observation_space: gym.Space[Any],
+    action_space: gym.Space[Any],
     *,
     seed: int,
 ) -> ActorCriticPolicy:

@@ -124,7 +124,7 @@ def _fit(
         for i in range(0, n - batch + 1, batch):
             loss = loss_on(order[i : i + batch])
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            th.autograd.backward(loss)  # typed, unlike Tensor.backward
             optimizer.step()
             steps += 1
         if after_epoch is not None and after_epoch(epoch):

@@ -115,7 +115,8 @@ class ActorNet:
             x = self.low + 0.5 * (np.clip(np.tanh(x), -1.0, 1.0) + 1.0) * (self.high - self.low)
         else:
             x = np.clip(x, self.low, self.high)
-        return x.astype(np.float32).reshape(x.shape[0], *self.low.shape)
+        actions: np.ndarray = x.astype(np.float32).reshape(x.shape[0], *self.low.shape)
+        return actions
 
     # -- files ----------------------------------------------------------------------------
 
@@ -207,7 +208,7 @@ def actor_from_model(model: Any, vec_normalize: Any = None) -> ActorNet:
     )
 
 
-def _obs_moments(vn: Any, obs_space: spaces.Space, keys: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+def _obs_moments(vn: Any, obs_space: spaces.Space[Any], keys: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     if not keys:
         return np.asarray(vn.obs_rms.mean, dtype=np.float64).ravel(), np.asarray(vn.obs_rms.var, np.float64).ravel()
     means, variances = [], []

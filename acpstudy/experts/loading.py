@@ -103,8 +103,8 @@ def _load_model_file(path: Path, task: TaskSpec, env: Any, info: ExpertInfo | No
     return Expert(actor, info, model=model, model_path=path)
 
 
-def _check_space(kind: str, stored: spaces.Space, expected: spaces.Space, path: Path, task: TaskSpec) -> None:
-    def shape(space: spaces.Space) -> Any:
+def _check_space(kind: str, stored: spaces.Space[Any], expected: spaces.Space[Any], path: Path, task: TaskSpec) -> None:
+    def shape(space: spaces.Space[Any]) -> Any:
         if isinstance(space, spaces.Dict):
             return {k: s.shape for k, s in space.spaces.items()}
         return space.shape
