@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
+from .methods import PIRL
+
 if TYPE_CHECKING:  # annotations only: `study status` formats without importing torch
     from .pipelines import PipelineResult
 
@@ -41,7 +43,7 @@ def format_result(r: PipelineResult) -> str:
     rows: list[list[object]] = [
         ["n_exp", r.n_exp, walls.get("demonstrations"), _expert_note(r)],
         ["n_rol", r.n_rol, walls.get("rollouts"), f"rollouts to T_ext = {r.t_ext:,}" if r.t_ext else ""],
-        ["n_fro", r.n_fro, None, "PIRL: actor frozen" if r.method == "pirl" else ""],
+        ["n_fro", r.n_fro, None, "PIRL: actor frozen" if r.method == PIRL else ""],
         ["n_fine", r.n_fine, walls.get("finetune"), "PPO fine-tuning"],
         ["n_tot", r.n_tot, None, "n_exp + n_rol + n_fro + n_fine"],
         ["evaluation", r.eval_steps, walls.get("evaluation"), f"not counted; {len(r.curve)} evaluations"],

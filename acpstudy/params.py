@@ -11,11 +11,16 @@ import dataclasses
 import difflib
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .config import BCConfig, CriticConfig, EvalConfig, GuardConfig, PPOConfig
 from .errors import ConfigError
 from .experts import ExpertConfig
+from .methods import Method
+from .tasks import TaskSpec
+
+if TYPE_CHECKING:  # at run time on first use: the pipelines import torch and Stable-Baselines3
+    from .pipelines import PipelineConfig
 
 __all__ = [
     "PARAMETERS", "Parameter", "apply_params", "convert", "lookup", "make_config", "parse_assignment", "read_param",
@@ -137,7 +142,7 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     return name, convert(lookup(name), raw.strip())
 
 
-def apply_params(config: Any, params: Mapping[str, Any]) -> Any:
+def apply_params(config: PipelineConfig, params: Mapping[str, Any]) -> PipelineConfig:
     """A copy of ``config`` (a ``PipelineConfig``) with the named parameters set.
 
     Raises :class:`ConfigError` for an unknown name or a value out of its range.
@@ -161,7 +166,7 @@ def apply_params(config: Any, params: Mapping[str, Any]) -> Any:
     return dataclasses.replace(config, **top)
 
 
-def _section(config: Any, section: str) -> Any:
+def _section(config: PipelineConfig, section: str) -> Any:
     """The config object of a section in effect (``ppo`` and ``guard`` resolve their defaults)."""
     if section == "ppo":
         return config.ppo_config
@@ -170,7 +175,7 @@ def _section(config: Any, section: str) -> Any:
     return getattr(config, section)
 
 
-def read_param(config: Any, name: str) -> Any:
+def read_param(config: PipelineConfig, name: str) -> Any:
     """The value of the named parameter in ``config`` (a ``PipelineConfig``); ``tau`` and
     ``n_exp`` are the values in effect (the task's defaults where none is set)."""
     lookup(name)
@@ -184,7 +189,9 @@ def read_param(config: Any, name: str) -> Any:
     return getattr(config, name)
 
 
-def make_config(task: Any, method: Any, *, seed: int = 0, params: Mapping[str, Any] | None = None) -> Any:
+def make_config(
+    task: TaskSpec, method: Method, *, seed: int = 0, params: Mapping[str, Any] | None = None
+) -> PipelineConfig:
     """A ``PipelineConfig`` of ``task`` and ``method`` with the named parameters applied at once.
 
     Validation runs on the final values only (τ is checked against the gamma being set, not the

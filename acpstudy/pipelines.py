@@ -39,6 +39,7 @@ from .errors import ConfigError, DataError, TaskError
 from .evaluation import VectorEvaluator
 from .experts import Expert, ExpertConfig, collect_demonstrations, get_expert
 from .finetune import CurvePoint, FineTuneConfig, Reporter, UpdateStats, fine_tune
+from .methods import Method
 from .normalization import Normalizer, observation_statistics, return_statistics, wrap_vec_normalize
 from .policies import build_policy, policy_spec
 from .pretraining import FitReport, behavioural_cloning, critic_targets, pretrain_critic, rollout_policy
@@ -53,17 +54,6 @@ log = logging.getLogger(__name__)
 #: ``steps``: rollouts stop at exactly n_rol steps (the paper fixes n_rol as a step count);
 #: ``episodes``: the running episode is finished (whole episodes, up to T_ext - 1 steps more).
 ROLLOUT_MODES = ("steps", "episodes")
-
-
-class Method(str, enum.Enum):
-    NP = "np"
-    AP = "ap"
-    PIRL = "pirl"
-    ACP = "acp"
-
-    @property
-    def pretrained(self) -> bool:
-        return self is not Method.NP
 
 
 def default_cache_dir() -> Path:

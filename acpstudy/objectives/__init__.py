@@ -1,7 +1,6 @@
 """Optuna objectives wrapping the pipelines, and their registered search spaces."""
 
 from .objective import (
-    METHOD_VARIANTS,
     RESULT_ATTRS,
     VALUE_RULE,
     Objective,
@@ -15,7 +14,6 @@ from .spaces import GROUPS, METHOD_GROUPS, Dimension, SearchSpace, register_grou
 __all__ = [
     "GROUPS",
     "METHOD_GROUPS",
-    "METHOD_VARIANTS",
     "RESULT_ATTRS",
     "VALUE_RULE",
     "Dimension",

@@ -30,25 +30,16 @@ import optuna
 
 from ..data import Trajectories
 from ..experts import Expert
+from ..methods import get_method
 from ..params import make_config
-from ..pipelines import Method, PipelineConfig, PipelineResult, run_pipeline
+from ..pipelines import PipelineConfig, PipelineResult, run_pipeline
 from ..provenance import collect_provenance
 from ..tasks import TaskSpec
 from .spaces import SearchSpace
 
-__all__ = ["METHOD_VARIANTS", "RESULT_ATTRS", "Objective", "penalised_n_tot", "reached_within_budget", "trial_step"]
+__all__ = ["RESULT_ATTRS", "Objective", "penalised_n_tot", "reached_within_budget", "trial_step"]
 
 log = logging.getLogger(__name__)
-
-#: Objective name -> (pipeline method, pipeline switches): the four methods and ACP's ablations.
-METHOD_VARIANTS: dict[str, tuple[Method, dict[str, Any]]] = {
-    "np": (Method.NP, {}),
-    "ap": (Method.AP, {}),
-    "pirl": (Method.PIRL, {}),
-    "acp": (Method.ACP, {}),
-    "acp-no-ext": (Method.ACP, {"extended_step_limit": False}),
-    "acp-no-res": (Method.ACP, {"residual": False}),
-}
 
 VALUE_RULE = ("mean over seeds of n_tot; a seed that misses G_tar within the budget (n_fro + n_fine <= budget) "
               "counts as n_exp + n_rol + budget")
@@ -130,9 +121,10 @@ class Objective:
     worker: str = ""  #: recorded on each trial: which worker ran it (host:pid:index)
 
     def config_for(self, params: dict[str, Any], seed: int) -> PipelineConfig:
-        method, switches = METHOD_VARIANTS[self.method]
+        variant = get_method(self.method)
         named = {k: v for k, v in params.items() if k != "tau_fraction"}
-        return make_config(self.task, method, seed=seed, params={"budget": self.budget, **named, **switches})
+        return make_config(self.task, variant.method, seed=seed,
+                           params={"budget": self.budget, **named, **variant.switches})
 
     def __call__(self, trial: optuna.Trial) -> float:
         params = resolve_tau(self.space.sample(trial), self.task, self.space)

@@ -18,11 +18,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
+from types import MappingProxyType
 from typing import Any, Literal
 
 import optuna
 
 from ..errors import ConfigError
+from ..methods import METHODS, PIRL, get_method
 from ..params import convert, lookup
 from ..tasks import TaskSpec
 
@@ -196,7 +198,7 @@ def extended_group(task: TaskSpec) -> list[Dimension]:
     return [Dimension("tau", "tau_fraction", 1e-3, 1.0)]
 
 
-@register_group("pirl")
+@register_group(PIRL)
 def pirl_group(task: TaskSpec) -> list[Dimension]:
     return [Dimension("pirl_threshold", "log_float", 0.01, 0.5), Dimension("pirl_patience", "int", 1, 5)]
 
@@ -215,15 +217,8 @@ def guards_group(task: TaskSpec) -> list[Dimension]:
     ]
 
 
-#: The groups each objective searches.
-METHOD_GROUPS: dict[str, tuple[str, ...]] = {
-    "np": ("ppo",),
-    "ap": ("ppo", "bc", "expert_steps", "guards"),
-    "pirl": ("ppo", "bc", "expert_steps", "guards", "pirl"),
-    "acp": ("ppo", "bc", "expert_steps", "guards", "critic", "rollouts", "extended"),
-    "acp-no-ext": ("ppo", "bc", "expert_steps", "guards", "critic", "rollouts"),
-    "acp-no-res": ("ppo", "bc", "expert_steps", "guards", "critic", "rollouts", "extended"),
-}
+#: The groups each objective searches (read from the method registry).
+METHOD_GROUPS: Mapping[str, tuple[str, ...]] = MappingProxyType({name: v.groups for name, v in METHODS.items()})
 
 
 @dataclass(frozen=True)
@@ -283,9 +278,7 @@ def search_space(
     hyperparameters, Table I's ``n_exp``): a few trials search a small space better.
     Raises :class:`ConfigError` for unknown names or bad bounds.
     """
-    if method not in METHOD_GROUPS:
-        raise ConfigError(f"unknown method {method!r}; choose one of {', '.join(METHOD_GROUPS)}")
-    names = groups if groups is not None else METHOD_GROUPS[method]
+    names = groups if groups is not None else get_method(method).groups
     unknown = [g for g in names if g not in GROUPS]
     if unknown:
         raise ConfigError(f"unknown search-space group(s) {', '.join(unknown)}; registered: {', '.join(GROUPS)}")

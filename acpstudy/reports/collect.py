@@ -30,6 +30,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from ..errors import ConfigError
+from ..methods import METHODS
 from ..storage import StorageOptions, open_storage, redact
 from ..storage.queries import best_trial
 from ..study.names import EXPERT_ATTR, SPEC_ATTR
@@ -40,8 +41,6 @@ if TYPE_CHECKING:
 __all__ = ["Collection", "MethodResult", "StudyInfo", "SweepResult", "collect", "reevaluate"]
 
 REEVAL_SEEDS = (1000, 1001, 1002)
-TABLE_METHODS = ("np", "ap", "pirl", "acp")
-ABLATION_METHODS = ("acp", "acp-no-ext", "acp-no-res")
 SEED_KEYS = ("n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached")
 
 
@@ -287,7 +286,7 @@ def reeval_spec(spec: StudySpec, best: FrozenTrial, seeds: Iterable[int]) -> Stu
 
 
 def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SEEDS,
-                       methods: Iterable[str] = (*TABLE_METHODS, *ABLATION_METHODS[1:]),
+                       methods: Iterable[str] = tuple(METHODS),
                        tasks: Iterable[str] | None = None) -> list[str]:
     """Create (or find) the re-evaluation study of each tuning study's best trial (of ``tasks``
     only, if given).

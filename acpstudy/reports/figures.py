@@ -15,13 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from .collect import TABLE_METHODS, MethodResult, SweepResult
+from ..methods import ABLATION_METHODS, COMPARED, METHODS, TABLE_METHODS
+from .collect import MethodResult, SweepResult
 from .table import AblationRow, Table
 
 __all__ = ["Figure", "Series", "ablation_figure", "learning_curves", "reduction_figure", "sweep_figure"]
 
-COLORS = {"np": "#7f7f7f", "ap": "#1f77b4", "pirl": "#2ca02c", "acp": "#d62728",
-          "acp-no-ext": "#ff7f0e", "acp-no-res": "#9467bd"}
+COLORS = {name: v.color for name, v in METHODS.items()}
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,7 @@ def learning_curves(task: str, results: dict[str, MethodResult | None]) -> Figur
         if r is None or not r.curves:
             continue
         x, m, s = _step_mean(r.curves)
-        series.append(Series(f"{method.upper()} ({len(r.curves)} seeds)", tuple(x), tuple(m), tuple(m - s),
+        series.append(Series(f"{METHODS[method].label} ({len(r.curves)} seeds)", tuple(x), tuple(m), tuple(m - s),
                              tuple(m + s), COLORS[method]))
     if not series:
         return None
@@ -99,13 +99,13 @@ def reduction_figure(table: Table) -> Figure | None:
         return None
     cats = tuple(_name(r.task) for r in table.rows)
     series = []
-    for x in ("np", "ap", "pirl"):
+    for x in COMPARED:
         ys = [r.reductions[x] for r in table.rows]
         if all(v is None for v in ys):
             continue
         lo = [r.reduction_cis[x][0] for r in table.rows]
         hi = [r.reduction_cis[x][1] for r in table.rows]
-        series.append(Series(f"vs {x.upper()}", tuple(float(i) for i in range(len(cats))),
+        series.append(Series(f"vs {METHODS[x].label}", tuple(float(i) for i in range(len(cats))),
                              tuple(math.nan if v is None else v for v in ys), tuple(lo), tuple(hi), COLORS[x]))
     if not series:
         return None
@@ -118,16 +118,16 @@ def ablation_figure(rows: list[AblationRow]) -> Figure | None:
         return None
     cats = tuple(_name(r.task) for r in rows)
     series = []
-    for label, attr in (("ACP", "acp"), ("no extended step limit", "no_ext"), ("no residual actor", "no_res")):
+    for method in ABLATION_METHODS:
         ys, lo, hi = [], [], []
         for row in rows:
-            r = getattr(row, attr)
+            r = row.of(method)
             v = np.asarray(r.values("n_tot")) / 1000 if r is not None and r.reached else np.asarray([math.nan])
             ys.append(float(v.mean()))
             lo.append(float(v.mean() - v.std()))
             hi.append(float(v.mean() + v.std()))
-        series.append(Series(label, tuple(float(i) for i in range(len(cats))), tuple(ys), tuple(lo), tuple(hi),
-                             COLORS[{"acp": "acp", "no_ext": "acp-no-ext", "no_res": "acp-no-res"}[attr]]))
+        series.append(Series(METHODS[method].label, tuple(float(i) for i in range(len(cats))), tuple(ys), tuple(lo),
+                             tuple(hi), COLORS[method]))
     return Figure("ablations", "ACP ablations", "", "n_tot (thousands of steps)", tuple(series), kind="bar",
                   categories=cats)
 

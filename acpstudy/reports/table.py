@@ -25,12 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from .collect import TABLE_METHODS, Collection, MethodResult
+from ..methods import ABLATIONS, ACP, ACP_NO_EXT, ACP_NO_RES, AP, COMPARED, METHODS, NP, PIRL, TABLE_METHODS
+from .collect import Collection, MethodResult
 
 __all__ = ["AblationRow", "Table", "TableRow", "ablation_table", "bootstrap_ci", "iqm", "table_one"]
 
 BOOTSTRAP_SAMPLES = 2000
-COMPARED = ("np", "ap", "pirl")
 
 
 def bootstrap_ci(values: Sequence[float], *, seed: int = 0, stat: Any = np.mean) -> tuple[float, float]:
@@ -56,7 +56,8 @@ def iqm(values: Sequence[float]) -> float:
 def _iqm_axis(x: np.ndarray, axis: int) -> np.ndarray:
     x = np.sort(x, axis=axis)
     k = x.shape[axis] // 4
-    return np.mean(np.take(x, range(k, x.shape[axis] - k), axis=axis), axis=axis)
+    iqm: np.ndarray = np.mean(np.take(x, range(k, x.shape[axis] - k), axis=axis), axis=axis)
+    return iqm
 
 
 def reduction(acp: MethodResult | None, other: MethodResult | None) -> float | None:
@@ -147,7 +148,7 @@ def table_one(collection: Collection) -> Table:
         results = {m: collection.results.get((task, m)) for m in TABLE_METHODS}
         if not any(results.values()):
             continue
-        acp = results["acp"]
+        acp = results[ACP]
         reds = {x: reduction(acp, results[x]) for x in COMPARED}
         cis = {x: reduction_ci(acp, results[x]) for x in COMPARED}
         row = TableRow(task, results, reds, cis)
@@ -161,8 +162,8 @@ def table_one(collection: Collection) -> Table:
     averages = {}
     for x in COMPARED:
         used = [(row.task, row.reductions[x]) for row in rows if row.reductions[x] is not None]
-        if x == "np":  # the paper averages against NP only where NP converged
-            used = [(t, v) for t, v in used if (r := _row(rows, t).results["np"]) is not None and r.reached]
+        if x == NP:  # the paper averages against NP only where NP converged
+            used = [(t, v) for t, v in used if (r := _row(rows, t).results[NP]) is not None and r.reached]
         averages[x] = Average(x, tuple(t for t, _ in used), tuple(float(v) for t, v in used if v is not None))
     return Table(tuple(rows), averages, tuple(dict.fromkeys(problems)))
 
@@ -202,22 +203,22 @@ def _ci_pct(ci: tuple[float, float]) -> str:
 
 
 COLUMNS = (
-    ("np", "n_tot", "NP n_PPO"),
-    ("acp", "n_exp", "n_exp"),
-    ("ap", "n_fine", "AP n_fine"),
-    ("ap", "n_tot", "AP n_tot"),
-    ("pirl", "n_fro", "PIRL n_fro"),
-    ("pirl", "n_fine", "PIRL n_fine"),
-    ("pirl", "n_tot", "PIRL n_tot"),
-    ("acp", "n_rol", "ACP n_rol"),
-    ("acp", "n_fine", "ACP n_fine"),
-    ("acp", "n_tot", "ACP n_tot"),
+    (NP, "n_tot", f"{METHODS[NP].label} n_PPO"),
+    (ACP, "n_exp", "n_exp"),
+    (AP, "n_fine", f"{METHODS[AP].label} n_fine"),
+    (AP, "n_tot", f"{METHODS[AP].label} n_tot"),
+    (PIRL, "n_fro", f"{METHODS[PIRL].label} n_fro"),
+    (PIRL, "n_fine", f"{METHODS[PIRL].label} n_fine"),
+    (PIRL, "n_tot", f"{METHODS[PIRL].label} n_tot"),
+    (ACP, "n_rol", f"{METHODS[ACP].label} n_rol"),
+    (ACP, "n_fine", f"{METHODS[ACP].label} n_fine"),
+    (ACP, "n_tot", f"{METHODS[ACP].label} n_tot"),
 )
 
 
 def _n_exp(row: TableRow) -> MethodResult | None:
     """The n_exp column: ACP's, else AP's, else PIRL's (they share the demonstrations)."""
-    return next((row.results[m] for m in ("acp", "ap", "pirl") if row.results[m] is not None), None)
+    return next((row.results[m] for m in (ACP, AP, PIRL) if row.results[m] is not None), None)
 
 
 def _value(row: TableRow, method: str, key: str, *, ci: bool, fmt: str) -> str:
@@ -256,7 +257,7 @@ def to_markdown(table: Table) -> str:
     lines += ["", "Average sample reduction of ACP (over tasks; 95% bootstrap CI over tasks):", ""]
     lines += ["| against | tasks | mean | IQM |", "|---|---:|---:|---:|"]
     for x, avg in table.averages.items():
-        lines.append(f"| {x.upper()} | {len(avg.values)} | {_pct(avg.mean if avg.values else None)}"
+        lines.append(f"| {METHODS[x].label} | {len(avg.values)} | {_pct(avg.mean if avg.values else None)}"
                      f"{_ci_pct(avg.ci)} | {_pct(avg.iqm if avg.values else None)}{_ci_pct(avg.iqm_ci)} |")
     lines += ["", "Seeds per method: " + "; ".join(
         f"{_name(row.task)} " + ", ".join(f"{m} {r.seeds}{'' if r.reevaluated else ' (search)'}"
@@ -349,6 +350,10 @@ class AblationRow:
     no_ext: MethodResult | None
     no_res: MethodResult | None
 
+    def of(self, method: str) -> MethodResult | None:
+        """The result of ``method`` (ACP or one of its ablations) in this row."""
+        return {ACP: self.acp, ACP_NO_EXT: self.no_ext, ACP_NO_RES: self.no_res}[method]
+
     def gain(self, other: MethodResult | None) -> float | None:
         """Percent fewer steps of ACP than the ablated variant (the paper: 10.4%, 22.1%)."""
         return reduction(self.acp, other)
@@ -357,7 +362,7 @@ class AblationRow:
 def ablation_table(collection: Collection) -> list[AblationRow]:
     rows = []
     for task in collection.tasks:
-        acp, ext, res = (collection.results.get((task, m)) for m in ("acp", "acp-no-ext", "acp-no-res"))
+        acp, ext, res = (collection.results.get((task, m)) for m in (ACP, ACP_NO_EXT, ACP_NO_RES))
         if ext is not None or res is not None:
             rows.append(AblationRow(task, acp, ext, res))
     return rows
@@ -365,7 +370,7 @@ def ablation_table(collection: Collection) -> list[AblationRow]:
 
 def ablation_markdown(rows: list[AblationRow]) -> str:
     if not rows:
-        return "No ablation studies (methods acp-no-ext, acp-no-res) in this storage.\n"
+        return f"No ablation studies (methods {', '.join(ABLATIONS)}) in this storage.\n"
     lines = ["Ablations: n_tot in thousands (mean, 95% bootstrap CI, seeds); fewer steps of ACP than without "
              "the component (the paper: 10.4% with the extended step limit, 22.1% with the residual actor).", "",
              "| Environment | ACP | no ext. step limit | no residual | fewer steps with ext. | fewer with residual |",

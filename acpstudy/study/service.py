@@ -47,6 +47,7 @@ from ..data import Trajectories, load_trajectories
 from ..demonstrations import load_demonstrations
 from ..errors import ConfigError, StudyError
 from ..experts import Expert, get_expert, load_expert
+from ..methods import NP
 from ..minari_datasets import is_minari
 from ..objectives import RESULT_ATTRS, Objective
 from ..pipelines import default_cache_dir
@@ -192,7 +193,7 @@ def create_study(
         _store_file_artifact(study, store, Path(demos_file), DEMOS_ATTR)  # type: ignore[arg-type]
     elif expert is not None:
         _store_expert(study, store, expert)
-    elif build_expert and spec.method != "np":
+    elif build_expert and spec.method != NP:
         ensure_expert(study, spec, cache_dir=cache_dir, artifacts=location, progress=progress)
     return study, True
 
@@ -468,7 +469,7 @@ def run_worker(
     store = artifact_store(location)
     demos = _study_demonstrations(study, cache, store)
     expert = None
-    if spec.method != "np" and demos is None:
+    if spec.method != NP and demos is None:
         expert = ensure_expert(study, spec, cache_dir=cache, artifacts=location)
 
     def upload(trial: optuna.Trial, path: Path) -> str:

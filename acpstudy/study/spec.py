@@ -11,16 +11,20 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import optuna
 
 from ..config import EvalConfig, check_positive_int
 from ..errors import ConfigError
 from ..experts import ExpertConfig
-from ..objectives import METHOD_VARIANTS, SearchSpace
+from ..methods import get_method
+from ..objectives import SearchSpace
 from ..tasks import TaskSpec, get_task
 from .names import DEMOS_ATTR, EXPERT_ATTR, METRIC_NAMES, SPEC_ATTR
+
+if TYPE_CHECKING:
+    from ..pipelines import PipelineConfig
 
 __all__ = [
     "DEMOS_ATTR",
@@ -45,7 +49,7 @@ class StudySpec:
     """The definition of one study."""
 
     task: str  #: env id
-    method: str  #: np, ap, pirl, acp, acp-no-ext, acp-no-res
+    method: str  #: a name of acpstudy.methods.METHODS
     space: SearchSpace
     seeds: tuple[int, ...] = (0, 1, 2)
     budget: int = 1_000_000
@@ -55,14 +59,13 @@ class StudySpec:
     pruner_options: dict[str, Any] = field(default_factory=dict)
     target: float | None = None  #: user-given G_tar (None: the task's)
     r_max: float | None = None
-    expert: dict[str, Any] = field(default_factory=dict)  #: ExpertConfig fields
+    expert: ExpertConfig = field(default_factory=ExpertConfig)  #: how the study's expert is made
     direction: str = "minimize"
     purpose: str = "tune"  #: "tune", "sweep" or "reeval" (re-evaluation of a best trial)
     default_trial: bool = True  #: the first trial is the default configuration (grid samplers: never)
 
     def __post_init__(self) -> None:
-        if self.method not in METHOD_VARIANTS:
-            raise ConfigError(f"unknown method {self.method!r}; choose one of {', '.join(METHOD_VARIANTS)}")
+        get_method(self.method)  # validates
         if self.sampler not in SAMPLERS:
             raise ConfigError(f"unknown sampler {self.sampler!r}; choose one of {', '.join(SAMPLERS)}")
         if self.pruner not in PRUNERS:
@@ -79,7 +82,8 @@ class StudySpec:
                     "the grid sampler needs --grid values for every searched parameter; "
                     f"fix or grid these: {', '.join(searched) or '(none gridded)'}"
                 )
-        ExpertConfig(**self.expert)  # validates
+        if not isinstance(self.expert, ExpertConfig):
+            raise ConfigError(f"StudySpec.expert must be an ExpertConfig, got {type(self.expert).__name__}")
         _check_sampler_packages(self.sampler)
         self._check_fixed_values()
 
@@ -87,14 +91,14 @@ class StudySpec:
         """The fixed values must make a valid pipeline with the task's defaults for the rest."""
         self.default_config()
 
-    def default_config(self) -> Any:
+    def default_config(self) -> PipelineConfig:
         """The ``PipelineConfig`` of the defaults with the fixed values applied (seed 0)."""
-        from ..objectives import METHOD_VARIANTS
         from ..params import make_config
 
-        method, switches = METHOD_VARIANTS[self.method]
+        variant = get_method(self.method)
         fixed = {k: v for k, v in self.space.fixed.items() if k != "tau_fraction"}
-        return make_config(self.task_spec(), method, params={"budget": self.budget, **fixed, **switches})
+        params = {"budget": self.budget, **fixed, **variant.switches}
+        return make_config(self.task_spec(), variant.method, params=params)
 
     def default_point(self) -> dict[str, Any]:
         """The pipeline's default configuration (the zoo's hyperparameters, Table I's n_exp, the
@@ -112,7 +116,7 @@ class StudySpec:
 
     @property
     def expert_config(self) -> ExpertConfig:
-        return ExpertConfig(**self.expert)
+        return self.expert
 
     @property
     def eval_every(self) -> int:
@@ -128,9 +132,13 @@ class StudySpec:
         return size
 
     def to_dict(self) -> dict[str, Any]:
+        """The spec as the ``acpstudy.spec`` study attribute stores it (JSON types)."""
         d = dataclasses.asdict(self)
         d["space"] = self.space.to_dict()
         d["seeds"] = list(self.seeds)
+        # the expert's non-default fields only, as studies have always stored it
+        default = dataclasses.asdict(ExpertConfig())
+        d["expert"] = {k: v for k, v in d["expert"].items() if v != default[k]}
         return d
 
     @classmethod
@@ -138,6 +146,10 @@ class StudySpec:
         d = dict(d)
         d["space"] = SearchSpace.from_dict(d["space"])
         d["seeds"] = tuple(d["seeds"])
+        try:
+            d["expert"] = ExpertConfig(**(d.get("expert") or {}))
+        except TypeError as exc:
+            raise ConfigError(f"stored expert settings {d.get('expert')!r}: {exc}") from None
         return cls(**d)
 
     def identity(self) -> tuple[str, str, str]:

@@ -139,7 +139,8 @@ def test_workers_read_the_study_demonstrations_from_their_own_artifact_store(
 def test_the_first_trial_runs_the_default_configuration(tmp_path: Path, method: str, env_id: str) -> None:
     """A new study's trial 0 is the pipeline's default (the zoo's PPO hyperparameters, Table I's
     n_exp, the task's τ): every reparametrised dimension maps back to its true default value."""
-    from acpstudy.objectives import METHOD_VARIANTS, Objective, search_space
+    from acpstudy.methods import get_method
+    from acpstudy.objectives import Objective, search_space
     from acpstudy.objectives.objective import resolve_tau
     from acpstudy.params import make_config
     from acpstudy.tasks import get_task
@@ -154,8 +155,8 @@ def test_the_first_trial_runs_the_default_configuration(tmp_path: Path, method: 
         task=task, method=method, seeds=(0,), budget=spec.budget, space=spec.space, cache_dir=tmp_path
     )
     params = resolve_tau(spec.space.sample(trial), task, spec.space)
-    base, switches = METHOD_VARIANTS[method]
-    default = make_config(task, base, params={"budget": spec.budget, **switches}).to_dict()
+    variant = get_method(method)
+    default = make_config(task, variant.method, params={"budget": spec.budget, **variant.switches}).to_dict()
     ran = objective.config_for(params, seed=0).to_dict()
     assert _close(ran, default)
     # the second trial is the sampler's
