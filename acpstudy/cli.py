@@ -10,16 +10,23 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
-import signal
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .cli_args import (
+    Parser,
+    add_pipeline_arguments,
+    non_negative_int,
+    pipeline_params,
+    positive_int,
+    setup_logging,
+    sigterm_as_interrupt,
+)
 from .errors import AcpStudyError, ConfigError
+from .methods import METHODS, NP
 
 __all__ = ["main"]
 
@@ -28,112 +35,11 @@ log = logging.getLogger("acpstudy")
 Handler = Callable[[argparse.Namespace], int]
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(float(text)) if "e" in text.lower() else int(text.replace("_", ""))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
-
-
-def _float(text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors and exit status 2, like the library's errors."""
-
-    def error(self, message: str) -> Any:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-# -- run -------------------------------------------------------------------------------------
-
-
-def add_pipeline_arguments(
-    p: argparse.ArgumentParser,
-    *,
-    with_seed: bool = True,
-    task_required: bool = True,
-    methods: Sequence[str] = ("np", "ap", "pirl", "acp"),
-    method_default: str | None = "acp",
-) -> None:
-    """Flags shared by ``run`` and ``study create``: task, method and pipeline settings."""
-    p.add_argument("--task", required=task_required, help="Gymnasium task id, e.g. InvertedPendulum-v5")
-    p.add_argument(
-        "--method", default=method_default, choices=list(methods), help=f"{', '.join(methods)} (default: acp)"
-    )
-    if with_seed:
-        p.add_argument("--seed", type=_non_negative_int, default=0, help="run seed (default: 0)")
-    p.add_argument("--n-exp", type=_positive_int, help="expert demonstration steps (default: the task's, Table I)")
-    p.add_argument("--n-rol", type=_positive_int, help="ACP rollout steps (default: 1000)")
-    p.add_argument("--budget", type=_positive_int, help="fine-tuning steps at most (default: 1e6)")
-    p.add_argument("--target", type=_float, help="target return G_tar (default: the task's)")
-    p.add_argument("--r-max", type=_float, help="reward bound for the extended step limit (default: the task's)")
-    p.add_argument("--tau", type=_float, help="extended step limit tolerance (default: 0.1 r_max/(1-gamma))")
-    p.add_argument("--eval-every", type=_positive_int, help="training steps between evaluations (default: 1000)")
-    p.add_argument("--eval-episodes", type=_positive_int, help="episodes per evaluation (default: 30)")
-    p.add_argument("--no-extended-step-limit", action="store_true", help="ACP ablation: roll out only to T")
-    p.add_argument("--no-residual", action="store_true", help="ACP ablation: plain MLP actor, nothing frozen")
-    p.add_argument("--expert-seed", type=_non_negative_int, help="seed of the expert (default: 0)")
-    p.add_argument("--expert-budget", type=_positive_int, help="expert training steps at most (default: the zoo's)")
-    p.add_argument(
-        "--set",
-        dest="params",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="any pipeline parameter, e.g. ppo.learning_rate=1e-4 (repeatable; `acpstudy params` lists them)",
-    )
-
-
-def pipeline_params(args: argparse.Namespace) -> dict[str, Any]:
-    """The named parameters the shared flags set (flags first, ``--set`` overrides)."""
-    from .params import parse_assignment
-
-    params: dict[str, Any] = {}
-    for flag, name in (
-        ("n_exp", "n_exp"),
-        ("n_rol", "n_rol"),
-        ("budget", "budget"),
-        ("tau", "tau"),
-        ("eval_every", "eval.every"),
-        ("eval_episodes", "eval.episodes"),
-        ("expert_seed", "expert.seed"),
-        ("expert_budget", "expert.budget"),
-    ):
-        value = getattr(args, flag, None)
-        if value is not None:
-            params[name] = value
-    if getattr(args, "no_extended_step_limit", False):
-        params["extended_step_limit"] = False
-    if getattr(args, "no_residual", False):
-        params["residual"] = False
-    for text in args.params:
-        name, value = parse_assignment(text)
-        params[name] = value
-    return params
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
     from .demonstrations import load_demonstrations
     from .experts import load_expert
     from .formatting import format_result
+    from .methods import get_method
     from .params import make_config
     from .pipelines import run_pipeline
     from .tasks import get_task
@@ -141,11 +47,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     task = get_task(args.task, target_return=args.target, r_max=args.r_max)
     if task.target_note and args.target is None:
         log.warning("%s: %s", task.env_id, task.target_note)
-    config = make_config(task, args.method, seed=args.seed, params=pipeline_params(args))
+    config = make_config(task, get_method(args.method).method, seed=args.seed, params=pipeline_params(args))
     expert = load_expert(args.expert, task) if args.expert else None
     demos = load_demonstrations(args.demos, task) if args.demos else None
-    if args.method == "np" and (expert or demos):
-        raise ConfigError("--expert and --demos need a pretraining method (ap, pirl, acp), not np")
+    if args.method == NP and (expert or demos):
+        raise ConfigError(f"--expert and --demos need a pretraining method, not {NP}")
     bars = not args.no_progress and sys.stderr.isatty()
     result = run_pipeline(
         config,
@@ -248,9 +154,9 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="acpstudy", description="Actor-critic pretraining for PPO: pipelines and Optuna studies.")
+    parser = Parser(prog="acpstudy", description="Actor-critic pretraining for PPO: pipelines and Optuna studies.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
 
     run = sub.add_parser("run", help="run one pipeline (NP, AP, PIRL or ACP) and print its step breakdown")
     add_pipeline_arguments(run)
@@ -273,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     dash.add_argument("--storage", help="storage URL (default: sqlite:///acpstudy.db)")
     dash.add_argument("--host", default="127.0.0.1", help="bind address (default: 127.0.0.1; the dashboard has no "
                       "authentication)")
-    dash.add_argument("--port", type=_positive_int, default=8080, help="port (default: 8080)")
+    dash.add_argument("--port", type=positive_int, default=8080, help="port (default: 8080)")
     dash.add_argument("--artifacts", help="artifact store (default: the one the studies recorded)")
     dash.set_defaults(handler=_cmd_dashboard)
 
@@ -283,16 +189,16 @@ def build_parser() -> argparse.ArgumentParser:
                      help="latex, markdown or csv (repeatable; default: all three)")
     exp.add_argument("--out", type=Path, default=Path("acpstudy-report"), help="output folder (default: "
                      "acpstudy-report)")
-    exp.add_argument("--reeval-seeds", type=_positive_int, default=3,
+    exp.add_argument("--reeval-seeds", type=positive_int, default=3,
                      help="fresh seeds of each best trial's re-evaluation (default: 3, seeds 1000, 1001, ...)")
     exp.add_argument("--no-reeval", action="store_true", help="use stored re-evaluations only, run none")
     exp.add_argument("--task", action="append", dest="tasks", metavar="TASK",
                      help="only this task's studies: re-evaluate and report just these (repeatable; default: all)")
     exp.add_argument("--reeval-method", action="append", dest="reeval_methods", metavar="METHOD",
-                     choices=["np", "ap", "pirl", "acp", "acp-no-ext", "acp-no-res"],
+                     choices=list(METHODS),
                      help="re-evaluate only this method's best trials (repeatable; default: all); the others "
                      "report their stored re-evaluations, or their search trials if they have none")
-    exp.add_argument("--workers", type=_positive_int, default=1, help="re-evaluations run at once (default: 1)")
+    exp.add_argument("--workers", type=positive_int, default=1, help="re-evaluations run at once (default: 1)")
     exp.add_argument("--cache-dir", type=Path, help="expert cache (default: $ACPSTUDY_CACHE or ~/.cache/acpstudy)")
     exp.add_argument("--no-dashboard", action="store_true", help="do not write the note and figures into the studies")
     exp.set_defaults(handler=_cmd_export)
@@ -331,38 +237,17 @@ def _cmd_demos_export(args: argparse.Namespace) -> int:
 
 def _register_demos(sub: Any) -> None:
     demos = sub.add_parser("demos", help="demonstrations in the community format (Minari)")
-    dsub = demos.add_subparsers(dest="demos_command", required=True, parser_class=_Parser)
+    dsub = demos.add_subparsers(dest="demos_command", required=True, parser_class=Parser)
     exp = dsub.add_parser("export", help="write demonstrations as a local Minari dataset")
     exp.add_argument("--task", required=True, help="the task the demonstrations are of")
     exp.add_argument("--dataset-id", required=True, help="Minari dataset id, e.g. acpstudy/hopper-expert-v0")
     exp.add_argument("--demos", help="demonstrations to export (.npz or minari:ID); default: collect them from "
                      "the task's expert")
-    exp.add_argument("--n-exp", type=_positive_int, help="expert steps to collect (default: the task's, Table I)")
-    exp.add_argument("--seed", type=_non_negative_int, default=0, help="run seed of the collection (default: 0)")
-    exp.add_argument("--expert-seed", type=_non_negative_int, default=0, help="seed of the expert (default: 0)")
+    exp.add_argument("--n-exp", type=positive_int, help="expert steps to collect (default: the task's, Table I)")
+    exp.add_argument("--seed", type=non_negative_int, default=0, help="run seed of the collection (default: 0)")
+    exp.add_argument("--expert-seed", type=non_negative_int, default=0, help="seed of the expert (default: 0)")
     exp.add_argument("--cache-dir", type=Path, help="expert cache (default: $ACPSTUDY_CACHE or ~/.cache/acpstudy)")
     exp.set_defaults(handler=_cmd_demos_export)
-
-
-def _setup(verbosity: int) -> None:
-    level = logging.WARNING if verbosity == 0 else logging.INFO if verbosity == 1 else logging.DEBUG
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
-    # Progress lines (a trial finished, a study's counts) show at the default verbosity, bare.
-    progress = logging.getLogger("acpstudy.progress")
-    if not progress.handlers:
-        handler = logging.StreamHandler(sys.stderr)
-        handler.setFormatter(logging.Formatter("%(message)s"))
-        progress.addHandler(handler)
-    progress.setLevel(logging.INFO)
-    progress.propagate = False
-    # One thread per worker process: on a 2-core machine two workers would otherwise fight. Set
-    # without importing torch (2 s, 220 MB), which storage-only commands such as `study status`
-    # never load: torch takes its intra-op thread count from OMP_NUM_THREADS when it starts, and
-    # every training run sets its own count anyway (seeding.torch_threads).
-    threads = os.environ.get("ACPSTUDY_TORCH_THREADS", "1")
-    os.environ.setdefault("OMP_NUM_THREADS", threads)
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(int(threads))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -371,11 +256,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, or a usage error already printed as one line
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
-    _setup(args.verbose)
+    setup_logging(args.verbose)
     from optuna.exceptions import StorageInternalError
 
     try:
-        with _sigterm_as_interrupt():
+        with sigterm_as_interrupt():
             return int(args.handler(args))
     except AcpStudyError as exc:
         print(f"acpstudy: error: {exc}", file=sys.stderr)
@@ -388,24 +273,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("acpstudy: interrupted", file=sys.stderr)
         return 130
-
-
-class _sigterm_as_interrupt:
-    """SIGTERM (``kill``, a service manager, ``docker stop``) is a user's stop like ctrl-C: exit
-    130 after the command's own clean-up, not death by signal. Main thread only."""
-
-    def __enter__(self) -> None:
-        self.previous = None
-        if threading.current_thread() is threading.main_thread():
-            self.previous = signal.signal(signal.SIGTERM, self._raise)
-
-    @staticmethod
-    def _raise(signum: int, _frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
-
-    def __exit__(self, *exc: object) -> None:
-        if self.previous is not None:
-            signal.signal(signal.SIGTERM, self.previous)
 
 
 if __name__ == "__main__":

@@ -57,17 +57,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def register(sub: Any) -> None:
-    from ..cli import _float, _non_negative_int, _positive_int
+    from ..cli_args import non_negative_int, number, positive_int
 
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument("--bank", type=Path, help="the bank folder (default: $ACPSTUDY_EXPERT_BANK or the "
                        "repository's benchmarks/experts)")
         p.add_argument("--algo", choices=["ppo", "sac", "td3", "tqc"], help="expert algorithm (default: the task's)")
         p.add_argument("--backend", choices=["sb3", "sbx"], help="sb3 or sbx (default: sbx for off-policy)")
-        p.add_argument("--seed", type=_non_negative_int, default=0, help="expert seed (default: 0)")
-        p.add_argument("--fraction", type=_float, default=0.65, help="c, the window's lower edge (default: 0.65)")
-        p.add_argument("--window", type=_float, default=0.1, help="w, the window's width (default: 0.1)")
-        p.add_argument("--budget", type=_positive_int, help="training steps at most (default: the zoo's)")
+        p.add_argument("--seed", type=non_negative_int, default=0, help="expert seed (default: 0)")
+        p.add_argument("--fraction", type=number, default=0.65, help="c, the window's lower edge (default: 0.65)")
+        p.add_argument("--window", type=number, default=0.1, help="w, the window's width (default: 0.1)")
+        p.add_argument("--budget", type=positive_int, help="training steps at most (default: the zoo's)")
 
     experts = sub.add_parser("experts", help="the shipped expert bank: algorithm, return, window, file hash")
     common(experts)

@@ -6,13 +6,17 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
-from ..cli import _non_negative_int, _Parser, _positive_int, add_pipeline_arguments, pipeline_params
+from ..cli_args import Parser, add_pipeline_arguments, non_negative_int, pipeline_params, positive_int
 from ..errors import ConfigError
+from ..methods import ACP, AP, METHODS
 from ..storage import StorageOptions
+
+if TYPE_CHECKING:
+    from .spec import StudySpec
 
 __all__ = ["spec_from_args"]
 
@@ -74,8 +78,9 @@ def _config_file(path: Path | None) -> dict[str, Any]:
     return data
 
 
-def spec_from_args(args: argparse.Namespace) -> Any:
+def spec_from_args(args: argparse.Namespace) -> StudySpec:
     """A validated :class:`StudySpec` from ``study create/run`` flags and an optional config file."""
+    from ..experts import ExpertConfig
     from ..objectives import search_space
     from ..params import convert, lookup
     from ..tasks import get_task
@@ -83,7 +88,7 @@ def spec_from_args(args: argparse.Namespace) -> Any:
 
     cfg = _config_file(getattr(args, "config", None))
     task_id = args.task or cfg.get("task")
-    method = args.method or cfg.get("method") or "acp"
+    method = args.method or cfg.get("method") or ACP
     if not task_id:
         raise ConfigError("give --task (or task: in the config file)")
     target = args.target if args.target is not None else cfg.get("target")
@@ -126,14 +131,14 @@ def spec_from_args(args: argparse.Namespace) -> Any:
         pruner_options=dict(cfg.get("pruner_options") or {}),
         target=target,
         r_max=r_max,
-        expert=expert,
+        expert=ExpertConfig(**expert),
         purpose="sweep" if over is not None else "tune",
         default_trial=not getattr(args, "no_default_trial", False) and bool(cfg.get("default_trial", True)),
     )
 
 
 #: The sweeps of the paper's Fig. 3: parameter -> method, default grid, default budget.
-SWEEP_METHODS = {"n_rol": "acp", "n_exp": "ap"}
+SWEEP_METHODS = {"n_rol": ACP, "n_exp": AP}
 SWEEP_VALUES = {"n_rol": (0, 250, 500, 1000, 2000, 5000), "n_exp": (100, 200, 500, 1000, 2000, 5000, 10000)}
 #: n_exp sweeps measure the return after BC (the evaluation at step 0): one PPO update suffices.
 SWEEP_BUDGETS = {"n_exp": 1}
@@ -148,7 +153,7 @@ def _default_name(args: argparse.Namespace) -> str:
     task = args.task or cfg.get("task")
     if getattr(args, "over", None):
         return f"{task}-sweep-{args.over}"
-    method = args.method or cfg.get("method") or "acp"
+    method = args.method or cfg.get("method") or ACP
     return f"{task}-{method}"
 
 
@@ -286,19 +291,19 @@ def _add_worker_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache-dir", type=Path, help="expert cache (default: $ACPSTUDY_CACHE or ~/.cache/acpstudy)")
     p.add_argument(
         "--heartbeat-interval",
-        type=_positive_int,
+        type=positive_int,
         default=StorageOptions.heartbeat_interval,
         help="seconds between heartbeats (default: %(default)s)",
     )
     p.add_argument(
         "--grace-period",
-        type=_positive_int,
+        type=positive_int,
         default=StorageOptions.grace_period,
         help="seconds without heartbeat before a trial is failed and retried (default: %(default)s)",
     )
     p.add_argument(
         "--max-failures",
-        type=_non_negative_int,
+        type=non_negative_int,
         metavar="K",
         help="a worker stops with an error after K failed trials in a row (0: never; default: 3)",
     )
@@ -312,7 +317,7 @@ def _add_spec_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
         with_seed=False,
         task_required=required,
         method_default=None,
-        methods=("np", "ap", "pirl", "acp", "acp-no-ext", "acp-no-res"),
+        methods=tuple(METHODS),
     )
     p.add_argument("--sampler", help="tpe (default), random, qmc, gp, cmaes or grid")
     p.add_argument("--pruner", help="none (default), median, halving or hyperband")
@@ -321,7 +326,7 @@ def _add_spec_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
         action="store_true",
         help="do not start the search with the default configuration (zoo hyperparameters, Table I's n_exp)",
     )
-    p.add_argument("--seeds", type=_positive_int, help="seeds per trial (default: 3, as in the paper)")
+    p.add_argument("--seeds", type=positive_int, help="seeds per trial (default: 3, as in the paper)")
     p.add_argument("--seed-base", type=int, help="first seed (default: 0)")
     p.add_argument("--fix", action="append", default=[], metavar="NAME=VALUE", help="fix a parameter (repeatable)")
     p.add_argument("--range", action="append", default=[], metavar="NAME=LOW:HIGH", help="new bounds (repeatable)")
@@ -349,7 +354,7 @@ def _add_spec_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
 
 def register(sub: Any) -> None:
     study = sub.add_parser("study", help="create, run, inspect Optuna studies of the pipelines")
-    ssub = study.add_subparsers(dest="study_command", required=True, parser_class=_Parser)
+    ssub = study.add_subparsers(dest="study_command", required=True, parser_class=Parser)
 
     create = ssub.add_parser("create", help="create a study (or resume one of the same task, method, direction)")
     _add_spec_arguments(create, required=False)
@@ -357,8 +362,8 @@ def register(sub: Any) -> None:
 
     run = ssub.add_parser("run", help="create or resume a study and run N local worker processes")
     _add_spec_arguments(run, required=False)
-    run.add_argument("--workers", type=_positive_int, default=1, help="local worker processes (default: 1)")
-    run.add_argument("--n-trials", type=_positive_int, help="stop at this many finished trials in the study")
+    run.add_argument("--workers", type=positive_int, default=1, help="local worker processes (default: 1)")
+    run.add_argument("--n-trials", type=positive_int, help="stop at this many finished trials in the study")
     run.set_defaults(handler=_cmd_run)
 
     sweep = ssub.add_parser("sweep", help="a grid study over n_rol (Fig. 3b) or n_exp (Fig. 3a), run by N workers")
@@ -367,8 +372,8 @@ def register(sub: Any) -> None:
                        help="the swept parameter (n_rol: ACP, n_tot over n_rol; n_exp: AP, return after BC)")
     sweep.add_argument("--values", help="comma-separated grid (default: n_rol 0,250,500,1000,2000,5000; "
                        "n_exp 100,...,10000)")
-    sweep.add_argument("--workers", type=_positive_int, default=1, help="local worker processes (default: 1)")
-    sweep.add_argument("--n-trials", type=_positive_int, help=argparse.SUPPRESS)
+    sweep.add_argument("--workers", type=positive_int, default=1, help="local worker processes (default: 1)")
+    sweep.add_argument("--n-trials", type=positive_int, help=argparse.SUPPRESS)
     sweep.add_argument("--create-only", action="store_true", help="create the study, run no worker")
     sweep.set_defaults(handler=_cmd_sweep)
 
@@ -386,7 +391,7 @@ def register(sub: Any) -> None:
     worker = sub.add_parser("worker", help="one worker process: pull trials of a study until it has --n-trials")
     worker.add_argument("--study", required=True)
     _add_storage(worker)
-    worker.add_argument("--n-trials", type=_positive_int, help="stop at this many finished trials in the study")
+    worker.add_argument("--n-trials", type=positive_int, help="stop at this many finished trials in the study")
     worker.add_argument("--worker-index", type=int, default=0, help="a label for logs and sampler seeds")
     _add_worker_options(worker)
     worker.set_defaults(handler=_cmd_worker)

@@ -1,0 +1,169 @@
+"""What every ``acpstudy`` subcommand shares: argparse types and parser, the pipeline flags,
+logging set-up and SIGTERM handling. ``acpstudy.cli`` and the subcommand modules
+(``acpstudy.study.cli``, ``acpstudy.experts.cli``) import it; it imports none of them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+from .methods import ACP, TABLE_METHODS
+
+__all__ = [
+    "Parser",
+    "add_pipeline_arguments",
+    "non_negative_int",
+    "number",
+    "pipeline_params",
+    "positive_int",
+    "setup_logging",
+    "sigterm_as_interrupt",
+]
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(float(text)) if "e" in text.lower() else int(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors and exit status 2, like the library's errors."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+# -- run -------------------------------------------------------------------------------------
+
+
+def add_pipeline_arguments(
+    p: argparse.ArgumentParser,
+    *,
+    with_seed: bool = True,
+    task_required: bool = True,
+    methods: Sequence[str] = TABLE_METHODS,
+    method_default: str | None = ACP,
+) -> None:
+    """Flags shared by ``run`` and ``study create``: task, method and pipeline settings."""
+    p.add_argument("--task", required=task_required, help="Gymnasium task id, e.g. InvertedPendulum-v5")
+    p.add_argument("--method", default=method_default, choices=list(methods),
+                   help=f"{', '.join(methods)} (default: {method_default})")
+    if with_seed:
+        p.add_argument("--seed", type=non_negative_int, default=0, help="run seed (default: 0)")
+    p.add_argument("--n-exp", type=positive_int, help="expert demonstration steps (default: the task's, Table I)")
+    p.add_argument("--n-rol", type=positive_int, help="ACP rollout steps (default: 1000)")
+    p.add_argument("--budget", type=positive_int, help="fine-tuning steps at most (default: 1e6)")
+    p.add_argument("--target", type=number, help="target return G_tar (default: the task's)")
+    p.add_argument("--r-max", type=number, help="reward bound for the extended step limit (default: the task's)")
+    p.add_argument("--tau", type=number, help="extended step limit tolerance (default: 0.1 r_max/(1-gamma))")
+    p.add_argument("--eval-every", type=positive_int, help="training steps between evaluations (default: 1000)")
+    p.add_argument("--eval-episodes", type=positive_int, help="episodes per evaluation (default: 30)")
+    p.add_argument("--no-extended-step-limit", action="store_true", help="ACP ablation: roll out only to T")
+    p.add_argument("--no-residual", action="store_true", help="ACP ablation: plain MLP actor, nothing frozen")
+    p.add_argument("--expert-seed", type=non_negative_int, help="seed of the expert (default: 0)")
+    p.add_argument("--expert-budget", type=positive_int, help="expert training steps at most (default: the zoo's)")
+    p.add_argument(
+        "--set",
+        dest="params",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="any pipeline parameter, e.g. ppo.learning_rate=1e-4 (repeatable; `acpstudy params` lists them)",
+    )
+
+
+def pipeline_params(args: argparse.Namespace) -> dict[str, Any]:
+    """The named parameters the shared flags set (flags first, ``--set`` overrides)."""
+    from .params import parse_assignment
+
+    params: dict[str, Any] = {}
+    for flag, name in (
+        ("n_exp", "n_exp"),
+        ("n_rol", "n_rol"),
+        ("budget", "budget"),
+        ("tau", "tau"),
+        ("eval_every", "eval.every"),
+        ("eval_episodes", "eval.episodes"),
+        ("expert_seed", "expert.seed"),
+        ("expert_budget", "expert.budget"),
+    ):
+        value = getattr(args, flag, None)
+        if value is not None:
+            params[name] = value
+    if getattr(args, "no_extended_step_limit", False):
+        params["extended_step_limit"] = False
+    if getattr(args, "no_residual", False):
+        params["residual"] = False
+    for text in args.params:
+        name, value = parse_assignment(text)
+        params[name] = value
+    return params
+
+
+def setup_logging(verbosity: int) -> None:
+    """Log levels for ``-v`` counts, bare progress lines, and one torch thread per process."""
+    level = logging.WARNING if verbosity == 0 else logging.INFO if verbosity == 1 else logging.DEBUG
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    # Progress lines (a trial finished, a study's counts) show at the default verbosity, bare.
+    progress = logging.getLogger("acpstudy.progress")
+    if not progress.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        progress.addHandler(handler)
+    progress.setLevel(logging.INFO)
+    progress.propagate = False
+    # One thread per worker process: on a 2-core machine two workers would otherwise fight. Set
+    # without importing torch (2 s, 220 MB), which storage-only commands such as `study status`
+    # never load: torch takes its intra-op thread count from OMP_NUM_THREADS when it starts, and
+    # every training run sets its own count anyway (seeding.torch_threads).
+    threads = os.environ.get("ACPSTUDY_TORCH_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", threads)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(int(threads))
+
+
+class sigterm_as_interrupt:
+    """SIGTERM (``kill``, a service manager, ``docker stop``) is a user's stop like ctrl-C: exit
+    130 after the command's own clean-up, not death by signal. Main thread only."""
+
+    def __enter__(self) -> None:
+        self.previous = None
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGTERM, self._raise)
+
+    @staticmethod
+    def _raise(signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+    def __exit__(self, *exc: object) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGTERM, self.previous)
