@@ -47,9 +47,10 @@ main: install
 test: install system-deps
 	$(BIN)/python -m pytest -q -ra
 
+# ruff, and mypy --strict on the package (strict = true in pyproject.toml); .ci/run runs it first.
 lint: install
 	$(BIN)/ruff check acpstudy tests benchmarks
-	$(BIN)/mypy acpstudy
+	$(BIN)/mypy --strict acpstudy
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
