@@ -38,7 +38,7 @@ def main() -> None:
             r = c.results.get((task, m))
             if r is None:
                 continue
-            reached = sum(bool(s["reached"]) for s in r.per_seed)
+            reached = r.n_reached
             row[m] = {"penalised_mean": r.mean("value"), "reached": reached, "seeds": r.seeds,
                       "reevaluated": r.reevaluated, "values": r.values("value")}
         acp = row.get("acp")

@@ -16,8 +16,9 @@ from acpstudy.objectives import (
     search_space,
     trial_step,
 )
-from acpstudy.objectives.objective import _seed_record
+from acpstudy.objectives.objective import seed_result
 from acpstudy.pipelines import PipelineResult
+from acpstudy.records import SeedResult
 from acpstudy.tasks import TaskSpec
 
 #: Everything fixed but the PPO learning rate: a trial of AP takes a few seconds (evaluations on the
@@ -153,9 +154,10 @@ def test_a_hit_past_the_budget_is_a_miss_and_the_value_is_monotone_in_steps() ->
     late = _result(10_240, True)
     assert not reached_within_budget(late, budget) and penalised_n_tot(late, budget) == 10_100
     assert reached_within_budget(_result(budget, True), budget)  # exactly at the budget: a hit
-    record = _seed_record(late, budget)
-    assert record["reached"] is False and record["reached_after_budget"] is True and record["value"] == 10_100
-    assert record["n_fine"] == 10_240  # what was measured stays recorded
+    record = seed_result(late, budget)
+    assert record.reached is False and record.reached_after_budget is True and record.value == 10_100
+    assert record.n_fine == 10_240  # what was measured stays recorded
+    assert SeedResult.from_dict(record.to_dict()) == record  # as Optuna stores it, and back
     # more steps never score better, and no hit scores worse than a miss
     outcomes = [(n, hit) for n in range(0, 12_001, 40) for hit in (True, False)]
     values = [penalised_n_tot(_result(n, hit), budget) for n, hit in outcomes]

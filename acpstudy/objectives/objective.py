@@ -17,7 +17,6 @@ pruners then cut hopeless trials; a pruned trial keeps the per-seed results it h
 from __future__ import annotations
 
 import logging
-import math
 import statistics
 import tempfile
 import time
@@ -34,6 +33,7 @@ from ..methods import get_method
 from ..params import make_config
 from ..pipelines import PipelineConfig, PipelineResult, run_pipeline
 from ..provenance import collect_provenance
+from ..records import SeedCurve, SeedResult, TrialRecord
 from ..tasks import TaskSpec
 from .spaces import SearchSpace
 
@@ -81,23 +81,29 @@ def resolve_tau(params: dict[str, Any], task: TaskSpec, space: SearchSpace) -> d
     return {**params, "tau": fraction * task.r_max / (1.0 - gamma), "tau_fraction": fraction}
 
 
-def _seed_record(r: PipelineResult, budget: int) -> dict[str, Any]:
-    return {
-        "seed": r.seed,
-        "n_exp": r.n_exp,
-        "n_rol": r.n_rol,
-        "n_fro": r.n_fro,
-        "n_fine": r.n_fine,
-        "n_tot": r.n_tot,
-        "value": penalised_n_tot(r, budget),
-        "reached": reached_within_budget(r, budget),
-        "reached_after_budget": r.reached and not reached_within_budget(r, budget),
-        "final_return": r.final_return,
-        "pretrained_return": r.pretrained_return,
-        "eval_steps": r.eval_steps,
-        "t_ext": r.t_ext,
-        "wall_seconds": {k: round(v, 3) for k, v in r.wall_seconds.items()},
-    }
+def seed_result(r: PipelineResult, budget: int) -> SeedResult:
+    """The record of one seed's pipeline result under the study's budget (the value rule)."""
+    return SeedResult(
+        seed=r.seed,
+        n_exp=r.n_exp,
+        n_rol=r.n_rol,
+        n_fro=r.n_fro,
+        n_fine=r.n_fine,
+        n_tot=r.n_tot,
+        value=penalised_n_tot(r, budget),
+        reached=reached_within_budget(r, budget),
+        reached_after_budget=r.reached and not reached_within_budget(r, budget),
+        final_return=r.final_return,
+        pretrained_return=r.pretrained_return,
+        eval_steps=r.eval_steps,
+        t_ext=r.t_ext,
+        wall_seconds={k: round(v, 3) for k, v in r.wall_seconds.items()},
+    )
+
+
+def seed_curve(r: PipelineResult) -> SeedCurve:
+    return SeedCurve(r.seed, tuple(p.steps for p in r.curve), tuple(p.mean for p in r.curve),
+                     tuple(p.std for p in r.curve))
 
 
 @dataclass
@@ -138,8 +144,8 @@ class Objective:
         trial.set_user_attr("provenance", collect_provenance().to_dict())
         if self.worker:
             trial.set_user_attr("worker", self.worker)
-        per_seed: list[dict[str, Any]] = []
-        curves: list[dict[str, Any]] = []
+        per_seed: list[SeedResult] = []
+        curves: list[SeedCurve] = []
         start = time.perf_counter()
         self._record(trial, per_seed, curves, start)  # a retried trial starts from a clean slate
         try:
@@ -147,15 +153,8 @@ class Objective:
             trial.set_user_attr("config", {k: v for k, v in config.to_dict().items() if k != "seed"})
             for i, seed in enumerate(self.seeds):
                 result = self._run_seed(trial, replace(config, seed=seed), i)
-                per_seed.append(_seed_record(result, self.budget))
-                curves.append(
-                    {
-                        "seed": seed,
-                        "steps": [p.steps for p in result.curve],
-                        "mean": [round(p.mean, 4) for p in result.curve],
-                        "std": [round(p.std, 4) for p in result.curve],
-                    }
-                )
+                per_seed.append(seed_result(result, self.budget))
+                curves.append(seed_curve(result))
                 self._record(trial, per_seed, curves, start)
         except optuna.TrialPruned:
             self._record(trial, per_seed, curves, start)
@@ -166,7 +165,7 @@ class Objective:
         except KeyboardInterrupt:
             trial.set_user_attr("failure", "interrupted (SIGINT/SIGTERM): the worker stopped")
             raise
-        return statistics.fmean(s["value"] for s in per_seed)
+        return statistics.fmean(float(s.value) for s in per_seed if s.value is not None)
 
     def _run_seed(self, trial: optuna.Trial, config: PipelineConfig, index: int) -> PipelineResult:
         target = config.task.target_return
@@ -205,20 +204,10 @@ class Objective:
         trial.set_user_attr("artifacts", ids)
 
     def _record(
-        self, trial: optuna.Trial, per_seed: list[dict[str, Any]], curves: list[dict[str, Any]], start: float
+        self, trial: optuna.Trial, per_seed: list[SeedResult], curves: list[SeedCurve], start: float
     ) -> None:
         """Per-seed breakdown and summary as user attributes (after every seed, so partial
         results survive pruning and failures)."""
-        trial.set_user_attr("per_seed", per_seed)
-        trial.set_user_attr("curves", curves)
-        trial.set_user_attr("wall_seconds", round(time.perf_counter() - start, 3))
-        trial.set_user_attr("value_rule", VALUE_RULE)
-        if not per_seed:
-            return
-        for key in ("n_exp", "n_rol", "n_fro", "n_fine", "n_tot"):
-            trial.set_user_attr(key, statistics.fmean(s[key] for s in per_seed))
-        trial.set_user_attr("reached", all(s["reached"] for s in per_seed))
-        trial.set_user_attr("n_reached", sum(s["reached"] for s in per_seed))
-        finals = [s["final_return"] for s in per_seed if not math.isnan(s["final_return"])]
-        if finals:
-            trial.set_user_attr("final_return", statistics.fmean(finals))
+        record = TrialRecord(tuple(per_seed), tuple(curves), time.perf_counter() - start, VALUE_RULE)
+        for key, value in record.user_attrs().items():
+            trial.set_user_attr(key, value)

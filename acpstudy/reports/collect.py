@@ -31,6 +31,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from ..errors import ConfigError
 from ..methods import METHODS
+from ..records import SeedCurve, SeedResult
 from ..storage import StorageOptions, open_storage, redact
 from ..storage.queries import best_trial
 from ..study.names import EXPERT_ATTR, SPEC_ATTR
@@ -41,7 +42,6 @@ if TYPE_CHECKING:
 __all__ = ["Collection", "MethodResult", "StudyInfo", "SweepResult", "collect", "reevaluate"]
 
 REEVAL_SEEDS = (1000, 1001, 1002)
-SEED_KEYS = ("n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached")
 
 
 @dataclass(frozen=True)
@@ -77,8 +77,8 @@ class MethodResult:
     method: str
     study: str  #: the tuning study
     trial: int  #: the best trial's number in it
-    per_seed: tuple[dict[str, Any], ...]
-    curves: tuple[dict[str, Any], ...]
+    per_seed: tuple[SeedResult, ...]
+    curves: tuple[SeedCurve, ...]
     reevaluated: bool  #: False: the search trial itself (no re-evaluation stored or run)
     source: str  #: the study the per-seed records come from (tuning or re-evaluation)
     params: dict[str, Any] = field(default_factory=dict)
@@ -90,10 +90,15 @@ class MethodResult:
 
     @property
     def reached(self) -> bool:
-        return bool(self.per_seed) and all(s["reached"] for s in self.per_seed)
+        return bool(self.per_seed) and all(s.reached for s in self.per_seed)
+
+    @property
+    def n_reached(self) -> int:
+        return sum(s.reached for s in self.per_seed)
 
     def values(self, key: str) -> list[float]:
-        return [float(s[key]) for s in self.per_seed]
+        """``key`` (a :class:`SeedResult` field: ``n_tot``, ``value``, ...) of every seed."""
+        return [float(getattr(s, key)) for s in self.per_seed]
 
     def mean(self, key: str) -> float:
         v = self.values(key)
@@ -125,30 +130,25 @@ class Collection:
         return sorted({task for task, _ in self.results})
 
 
-def _valid_seed_record(s: Any) -> bool:
-    if not isinstance(s, dict) or any(k not in s for k in SEED_KEYS):
-        return False
-    return all(isinstance(s[k], (int, float)) and not isinstance(s[k], bool) for k in SEED_KEYS[:-1])
-
-
-def _per_seed(trial: FrozenTrial, where: str, problems: list[str]) -> tuple[dict[str, Any], ...] | None:
+def _per_seed(trial: FrozenTrial, where: str, problems: list[str]) -> tuple[SeedResult, ...] | None:
     raw = trial.user_attrs.get("per_seed")
-    if not isinstance(raw, list) or not raw or not all(_valid_seed_record(s) for s in raw):
+    try:
+        if not isinstance(raw, list) or not raw:
+            raise TypeError("not a non-empty list")
+        return tuple(SeedResult.from_dict(s) for s in raw)
+    except (KeyError, TypeError, ValueError):
         problems.append(f"{where}: trial {trial.number} has no readable per_seed attribute; skipped")
         return None
-    return tuple(raw)
 
 
-def _curves(trial: FrozenTrial, where: str, problems: list[str]) -> tuple[dict[str, Any], ...]:
+def _curves(trial: FrozenTrial, where: str, problems: list[str]) -> tuple[SeedCurve, ...]:
     raw = trial.user_attrs.get("curves", [])
     ok = []
     for c in raw if isinstance(raw, list) else []:
         try:
-            steps, mean, std = (list(map(float, c[k])) for k in ("steps", "mean", "std"))
+            ok.append(SeedCurve.from_dict(c))
         except (TypeError, KeyError, ValueError):
             continue
-        if steps and len(steps) == len(mean) == len(std):
-            ok.append({"seed": c.get("seed"), "steps": steps, "mean": mean, "std": std})
     if len(ok) != (len(raw) if isinstance(raw, list) else 1):
         problems.append(f"{where}: trial {trial.number} has a corrupted curves attribute; its learning curves "
                         "are left out of the figures")
@@ -258,10 +258,12 @@ def _sweep(study: optuna.Study, spec: StudyInfo, problems: list[str]) -> SweepRe
         if per_seed is None:
             continue
         curves = _curves(t, f"study {study.study_name}", problems)
-        for record, curve in zip(per_seed, curves or [None] * len(per_seed)):
-            start = curve["mean"][0] if curve and curve["steps"] and curve["steps"][0] == 0 else None
+        # sweeps.json echoes the records as stored (older ones lack later keys), checked above
+        stored = t.user_attrs["per_seed"]
+        for record, raw, curve in zip(per_seed, stored, curves or [None] * len(per_seed)):
+            start = curve.mean[0] if curve is not None and curve.steps[0] == 0 else None
             points.setdefault(float(params[param]), []).append(
-                {**record, "initial_return": start if start is not None else record.get("pretrained_return")})
+                {**raw, "initial_return": start if start is not None else record.pretrained_return})
     if not points:
         problems.append(f"study {study.study_name}: no COMPLETE sweep trial yet")
         return None

@@ -128,7 +128,7 @@ def _provenance(report: ExportReport, storage_url: str | None) -> dict[str, Any]
         "created": collect_provenance().to_dict(),
         "sources": [
             {"task": r.task, "method": r.method, "study": r.study, "best_trial": r.trial, "numbers_from": r.source,
-             "reevaluated": r.reevaluated, "seeds": [s.get("seed") for s in r.per_seed], "params": r.params}
+             "reevaluated": r.reevaluated, "seeds": [s.seed for s in r.per_seed], "params": r.params}
             for r in report.collection.results.values()
         ],
         "sweeps": [s.study for s in report.collection.sweeps],

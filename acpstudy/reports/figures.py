@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..methods import ABLATION_METHODS, COMPARED, METHODS, TABLE_METHODS
+from ..records import SeedCurve
 from .collect import MethodResult, SweepResult
 from .table import AblationRow, Table
 
@@ -61,13 +62,13 @@ def _slug(text: str) -> str:
 # -- descriptions ----------------------------------------------------------------------------
 
 
-def _step_mean(curves: Sequence[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _step_mean(curves: Sequence[SeedCurve]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mean and std over seeds on the union of evaluation steps; a seed that stopped early
     (it reached G_tar) keeps its last return."""
-    grid = np.unique(np.concatenate([np.asarray(c["steps"], float) for c in curves]))
+    grid = np.unique(np.concatenate([np.asarray(c.steps, float) for c in curves]))
     rows = []
     for c in curves:
-        steps, mean = np.asarray(c["steps"], float), np.asarray(c["mean"], float)
+        steps, mean = np.asarray(c.steps, float), np.asarray(c.mean, float)
         idx = np.searchsorted(steps, grid, side="right") - 1
         rows.append(np.where(idx >= 0, mean[np.clip(idx, 0, None)], np.nan))
     values = np.vstack(rows)

@@ -227,7 +227,7 @@ def _value(row: TableRow, method: str, key: str, *, ci: bool, fmt: str) -> str:
         return "n/a"
     if key == "n_tot" and not r.reached:
         dash = {"latex": "$-$", "markdown": "−", "csv": ""}[fmt]
-        return dash + (f" ({sum(s['reached'] for s in r.per_seed)}/{r.seeds} reached)" if fmt == "markdown" else "")
+        return dash + (f" ({r.n_reached}/{r.seeds} reached)" if fmt == "markdown" else "")
     text = _k(r.mean(key))
     if ci and key in ("n_tot", "n_fine", "n_fro"):
         text += _ci_k(bootstrap_ci(r.values(key)))

@@ -1,0 +1,182 @@
+"""What a trial records: per-seed results and learning curves as typed frozen values.
+
+The objective (:mod:`acpstudy.objectives.objective`) builds them from pipeline results, and the
+reports (:mod:`acpstudy.reports.collect`) read them back; they are dicts only where Optuna stores
+them, as trial user attributes (``per_seed``, ``curves`` and the summary keys of
+:meth:`TrialRecord.user_attrs`). ``from_dict`` raises ``KeyError``, ``TypeError`` or
+``ValueError`` for a corrupted record, which the reports turn into a problem line.
+
+Importing this module imports no pipeline (torch, Stable-Baselines3): status and export read it.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["SEED_KEYS", "SeedCurve", "SeedResult", "TrialRecord"]
+
+#: The step counts (and ``reached``) every stored per-seed record has; the rest came later.
+SEED_KEYS = ("n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached")
+_COUNTS = SEED_KEYS[:-1]
+
+
+def _count(d: Mapping[str, Any], key: str) -> int | float:
+    """A number as stored (an int stays an int: a re-export writes the same JSON)."""
+    value = d[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"{key} must be a number, got {value!r}")
+    return value
+
+
+def _optional(d: Mapping[str, Any], key: str) -> int | float | None:
+    return None if d.get(key) is None else _count(d, key)
+
+
+@dataclass(frozen=True)
+class SeedResult:
+    """One seed of a trial: the paper's step accounting (environment steps) and its outcome."""
+
+    seed: int | None  #: the run seed (None: a record written before seeds were stored)
+    n_exp: int | float  #: demonstration steps (means of a re-evaluation may be fractional)
+    n_rol: int | float  #: ACP rollout steps
+    n_fro: int | float  #: PIRL steps with the actor frozen
+    n_fine: int | float  #: fine-tuning steps to the first evaluation at G_tar
+    n_tot: int | float  #: n_exp + n_rol + n_fro + n_fine
+    reached: bool  #: G_tar reached within the budget (n_fro + n_fine <= budget)
+    value: int | float | None = None  #: the objective's value of the seed (penalised n_tot; objectives.VALUE_RULE)
+    reached_after_budget: bool = False  #: reached only in PPO's last rollout past the budget
+    final_return: int | float = math.nan  #: mean evaluation return at the end
+    pretrained_return: int | float | None = None  #: return of the pretrained policy (step 0)
+    eval_steps: int = 0  #: evaluation steps, not part of n_tot
+    t_ext: int | None = None  #: the extended step limit used (ACP)
+    wall_seconds: Mapping[str, int | float] = field(default_factory=dict)  #: per stage, seconds
+
+    def __post_init__(self) -> None:
+        for key in _COUNTS:
+            if getattr(self, key) < 0:
+                raise ValueError(f"SeedResult.{key} must be >= 0, got {getattr(self, key)!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record as the ``per_seed`` user attribute stores it."""
+        return {
+            "seed": self.seed,
+            "n_exp": self.n_exp,
+            "n_rol": self.n_rol,
+            "n_fro": self.n_fro,
+            "n_fine": self.n_fine,
+            "n_tot": self.n_tot,
+            "value": self.value,
+            "reached": self.reached,
+            "reached_after_budget": self.reached_after_budget,
+            "final_return": self.final_return,
+            "pretrained_return": self.pretrained_return,
+            "eval_steps": self.eval_steps,
+            "t_ext": self.t_ext,
+            "wall_seconds": dict(self.wall_seconds),
+        }
+
+    @classmethod
+    def from_dict(cls, d: Any) -> SeedResult:
+        """A stored record; KeyError, TypeError or ValueError for a corrupted one."""
+        if not isinstance(d, Mapping):
+            raise TypeError(f"a per-seed record must be a mapping, got {type(d).__name__}")
+        counts = {key: _count(d, key) for key in _COUNTS}
+        final = _optional(d, "final_return")
+        wall = d.get("wall_seconds") or {}
+        return cls(
+            seed=None if d.get("seed") is None else int(d["seed"]),
+            **counts,
+            reached=bool(d["reached"]),
+            value=_optional(d, "value"),
+            reached_after_budget=bool(d.get("reached_after_budget", False)),
+            final_return=math.nan if final is None else final,
+            pretrained_return=_optional(d, "pretrained_return"),
+            eval_steps=int(d.get("eval_steps") or 0),
+            t_ext=None if d.get("t_ext") is None else int(d["t_ext"]),
+            wall_seconds={str(k): _count(wall, k) for k in wall},
+        )
+
+
+@dataclass(frozen=True)
+class SeedCurve:
+    """The evaluation curve of one seed: mean and std of the return at training steps."""
+
+    seed: int | None
+    steps: tuple[float, ...]  #: fine-tuning steps of the evaluations
+    mean: tuple[float, ...]  #: mean return over the evaluation episodes
+    std: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if not self.steps or not len(self.steps) == len(self.mean) == len(self.std):
+            raise ValueError(f"SeedCurve needs equal, non-empty steps, mean and std, got lengths "
+                             f"{len(self.steps)}, {len(self.mean)}, {len(self.std)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """As the ``curves`` user attribute stores it (returns rounded to 4 decimals)."""
+        return {"seed": self.seed, "steps": [int(s) for s in self.steps],
+                "mean": [round(m, 4) for m in self.mean], "std": [round(s, 4) for s in self.std]}
+
+    @classmethod
+    def from_dict(cls, d: Any) -> SeedCurve:
+        """A stored curve; KeyError, TypeError or ValueError for a corrupted one."""
+        steps, mean, std = (tuple(map(float, d[k])) for k in ("steps", "mean", "std"))
+        seed = d.get("seed")
+        return cls(None if seed is None else int(seed), steps, mean, std)
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """What one run of the objective records on its trial: per-seed results so far and curves.
+
+    Partial records (a pruned or failed trial) are valid: a seed is added after it finishes.
+    """
+
+    per_seed: tuple[SeedResult, ...] = ()
+    curves: tuple[SeedCurve, ...] = ()
+    wall_seconds: float = 0.0  #: since the trial started
+    value_rule: str = ""
+
+    def mean(self, key: str) -> float:
+        """Mean over seeds of a step count (``n_tot``, ...)."""
+        return statistics.fmean(float(getattr(s, key)) for s in self.per_seed)
+
+    @property
+    def reached(self) -> bool:
+        return bool(self.per_seed) and all(s.reached for s in self.per_seed)
+
+    @property
+    def n_reached(self) -> int:
+        return sum(s.reached for s in self.per_seed)
+
+    def user_attrs(self) -> dict[str, Any]:
+        """The trial user attributes of this record (summary keys only once a seed finished)."""
+        out: dict[str, Any] = {
+            "per_seed": [s.to_dict() for s in self.per_seed],
+            "curves": [c.to_dict() for c in self.curves],
+            "wall_seconds": round(self.wall_seconds, 3),
+            "value_rule": self.value_rule,
+        }
+        if not self.per_seed:
+            return out
+        for key in _COUNTS:
+            out[key] = self.mean(key)
+        out["reached"] = self.reached
+        out["n_reached"] = self.n_reached
+        finals = [s.final_return for s in self.per_seed if not math.isnan(s.final_return)]
+        if finals:
+            out["final_return"] = statistics.fmean(finals)
+        return out
+
+    @classmethod
+    def from_user_attrs(cls, attrs: Mapping[str, Any]) -> TrialRecord:
+        """The record of a trial's user attributes; KeyError, TypeError or ValueError if corrupted."""
+        per_seed = attrs.get("per_seed", [])
+        curves = attrs.get("curves", [])
+        if not isinstance(per_seed, Sequence) or not isinstance(curves, Sequence):
+            raise TypeError("per_seed and curves must be lists")
+        return cls(tuple(SeedResult.from_dict(s) for s in per_seed), tuple(SeedCurve.from_dict(c) for c in curves),
+                   float(attrs.get("wall_seconds", 0.0)), str(attrs.get("value_rule", "")))
