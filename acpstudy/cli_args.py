@@ -23,6 +23,7 @@ __all__ = [
     "number",
     "pipeline_params",
     "positive_int",
+    "quiet_optuna",
     "setup_logging",
     "sigterm_as_interrupt",
 ]
@@ -127,6 +128,26 @@ def pipeline_params(args: argparse.Namespace) -> dict[str, Any]:
         name, value = parse_assignment(text)
         params[name] = value
     return params
+
+
+class _NoInterruptTraceback(logging.Filter):
+    """Optuna logs a trial stopped by Ctrl-C/SIGTERM with its traceback; the reason is enough."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.exc_info and isinstance(record.exc_info[1], KeyboardInterrupt):
+            record.exc_info, record.exc_text = None, None
+        return True
+
+
+def quiet_optuna() -> None:
+    """For a worker process: Optuna's warnings only (the worker logs one line per trial itself),
+    and a trial stopped by a signal without its traceback. The CLI's choice, not the library's."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    optimize_log = logging.getLogger("optuna.study._optimize")
+    if not any(isinstance(f, _NoInterruptTraceback) for f in optimize_log.filters):
+        optimize_log.addFilter(_NoInterruptTraceback())
 
 
 def setup_logging(verbosity: int) -> None:

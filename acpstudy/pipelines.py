@@ -34,10 +34,11 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from .config import BCConfig, CriticConfig, EvalConfig, GuardConfig, PPOConfig, check_fraction, check_positive_int
 from .data import Trajectories, extended_step_limit
+from .demonstrations import collect_demonstrations
 from .envs import make_vec_env
 from .errors import ConfigError, DataError, TaskError
 from .evaluation import VectorEvaluator
-from .experts import Expert, ExpertConfig, collect_demonstrations, get_expert
+from .experts import Expert, ExpertConfig, get_expert
 from .finetune import CurvePoint, FineTuneConfig, Reporter, UpdateStats, fine_tune
 from .methods import Method
 from .normalization import Normalizer, observation_statistics, return_statistics, wrap_vec_normalize

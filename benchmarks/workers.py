@@ -31,8 +31,7 @@ import optuna
 
 from acpstudy.objectives import search_space
 from acpstudy.provenance import collect_provenance
-from acpstudy.study import StudySpec, create_study
-from acpstudy.study.service import run_workers
+from acpstudy.study import StudySpec, create_study, run_workers
 from acpstudy.tasks import get_task
 
 TASK = "InvertedPendulum-v5"

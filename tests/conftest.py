@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from acpstudy.data import Trajectories
-from acpstudy.experts import Expert, ExpertConfig, collect_demonstrations, get_expert
+from acpstudy.demonstrations import collect_demonstrations
+from acpstudy.experts import Expert, ExpertConfig, get_expert
 from acpstudy.tasks import TaskSpec, get_task
 
 torch.set_num_threads(1)

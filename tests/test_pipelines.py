@@ -13,8 +13,9 @@ from torch import nn
 
 from acpstudy.config import EvalConfig, replace
 from acpstudy.data import Trajectories
+from acpstudy.demonstrations import collect_demonstrations
 from acpstudy.errors import ConfigError, DataError, TaskError
-from acpstudy.experts import Expert, ExpertConfig, collect_demonstrations
+from acpstudy.experts import Expert, ExpertConfig
 from acpstudy.pipelines import Method, PipelineConfig, run_pipeline
 from acpstudy.policies import ResidualActorCriticPolicy, policy_spec
 from acpstudy.seeding import stage_seed, stage_seeds

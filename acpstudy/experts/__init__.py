@@ -55,7 +55,6 @@ __all__ = [
     "actor_from_model",
     "bank_dir",
     "centre_return",
-    "collect_demonstrations",
     "default_backend",
     "expert_fingerprint",
     "expert_target",
@@ -69,10 +68,6 @@ __all__ = [
 
 
 def __getattr__(name: str) -> Any:
-    if name == "collect_demonstrations":  # moved to acpstudy.demonstrations
-        from ..demonstrations import collect_demonstrations
-
-        return collect_demonstrations
     if name in _WHERE:
         value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
         globals()[name] = value

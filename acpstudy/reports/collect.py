@@ -295,7 +295,8 @@ def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SE
 
     Returns the names of those that still lack a finished trial.
     """
-    from ..study.service import create_study, study_artifact_location
+    from ..study.artifacts import study_artifact_location
+    from ..study.service import create_study
     from ..study.spec import StudySpec
 
     storage = open_storage(storage_url, heartbeat=False, create=False)
@@ -343,7 +344,7 @@ def reevaluate(storage_url: str | None, *, seeds: Iterable[int] = REEVAL_SEEDS, 
     Each pending re-evaluation runs as one ``acpstudy worker`` process (torch on one thread).
     Returns the problems (worker failures) as lines.
     """
-    from ..study.service import worker_command
+    from ..study.spawn import worker_command
 
     pending = plan_reevaluations(storage_url, seeds, tasks=tasks,
                                  **({} if methods is None else {"methods": methods}))

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
-from ..cli_args import Parser, add_pipeline_arguments, non_negative_int, pipeline_params, positive_int
+from ..cli_args import Parser, add_pipeline_arguments, non_negative_int, pipeline_params, positive_int, quiet_optuna
 from ..errors import ConfigError
 from ..methods import ACP, AP, METHODS
 from ..storage import StorageOptions
@@ -200,7 +200,8 @@ def _cmd_create(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from ..formatting import format_status
-    from .service import run_workers, study_status
+    from .spawn import run_workers
+    from .status import study_status
 
     if args.task or args.config:
         study, _ = _create(args)
@@ -267,8 +268,9 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_worker(args: argparse.Namespace) -> int:
-    from .service import run_worker
+    from .worker import run_worker
 
+    quiet_optuna()
     report = run_worker(
         args.study,
         args.storage,

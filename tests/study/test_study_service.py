@@ -13,7 +13,7 @@ import pytest
 from acpstudy.cli import main
 from acpstudy.errors import ConfigError
 from acpstudy.study import SPEC_ATTR, StudySpec, create_study, run_worker, study_status
-from acpstudy.study.service import EXPERT_ATTR
+from acpstudy.study.names import EXPERT_ATTR
 
 
 def test_a_study_describes_itself_and_resumes(tmp_path: Path, quick_spec, cache_dir: Path, ip_expert) -> None:
