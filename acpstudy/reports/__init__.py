@@ -1,8 +1,9 @@
 """Reports from a storage: the paper's Table I, ablations, sweeps and figures (``acpstudy export``)."""
 
+from .ablations import ablation_table
 from .collect import Collection, MethodResult, SweepResult, collect, reevaluate
 from .export import FORMATS, ExportReport, export
-from .table import Table, ablation_table, table_one, to_csv, to_latex, to_markdown
+from .table import Table, table_one, to_csv, to_latex, to_markdown
 
 __all__ = [
     "FORMATS",

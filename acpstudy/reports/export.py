@@ -23,8 +23,9 @@ from ..errors import DataError
 from ..provenance import collect_provenance
 from ..storage import open_storage
 from . import figures as F
+from .ablations import ablation_csv, ablation_markdown, ablation_table
 from .collect import REEVAL_SEEDS, Collection, collect, reevaluate
-from .table import Table, ablation_csv, ablation_markdown, ablation_table, table_one, to_csv, to_latex, to_markdown
+from .table import Table, table_one, to_csv, to_latex, to_markdown
 
 __all__ = ["FORMATS", "ExportReport", "export"]
 

@@ -17,8 +17,9 @@ import numpy as np
 
 from ..methods import ABLATION_METHODS, COMPARED, METHODS, TABLE_METHODS
 from ..records import SeedCurve
+from .ablations import AblationRow
 from .collect import MethodResult, SweepResult
-from .table import AblationRow, Table
+from .table import Table
 
 __all__ = ["Figure", "Series", "ablation_figure", "learning_curves", "reduction_figure", "sweep_figure"]
 

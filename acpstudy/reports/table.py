@@ -3,15 +3,16 @@
 Rules, as in the paper unless said otherwise:
 
 * every count is the mean over the method's seeds (re-evaluation seeds, 3 by default); the
-  Markdown and CSV tables add a 95% percentile-bootstrap confidence interval over those seeds
-  (the paper has none) and the seed count;
+  Markdown and CSV tables add a 95% stratified-bootstrap confidence interval over those seeds
+  (:mod:`.stats`, rliable; the paper has none) and the seed count;
 * a method whose seeds did not all reach ``G_tar`` within the budget shows "−" (its n_tot is not
   defined); the reduction against it is then 100%, as the paper defines it;
 * sample reduction of ACP against X: ``1 - n_tot(ACP) / n_tot(X)`` in percent;
 * the lowest n_tot of a row is bold;
 * averages: the mean reduction against NP over the tasks where NP converged, against AP and
   against PIRL over all tasks with both; across tasks also an interquartile mean (IQM: the mean
-  of the middle 50%, the trimmed mean of Agarwal et al. 2021) and a bootstrap CI over tasks.
+  of the middle 50%, the trimmed mean of Agarwal et al. 2021), with stratified-bootstrap CIs that
+  resample the seeds within each task (a bootstrap over two or three tasks means nothing).
 """
 
 from __future__ import annotations
@@ -21,66 +22,35 @@ import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
-from ..methods import ABLATIONS, ACP, ACP_NO_EXT, ACP_NO_RES, AP, COMPARED, METHODS, NP, PIRL, TABLE_METHODS
+from ..methods import ACP, AP, COMPARED, METHODS, NP, PIRL, TABLE_METHODS
+from . import stats
 from .collect import Collection, MethodResult
 
-__all__ = ["AblationRow", "Table", "TableRow", "ablation_table", "bootstrap_ci", "iqm", "table_one"]
-
-BOOTSTRAP_SAMPLES = 2000
-
-
-def bootstrap_ci(values: Sequence[float], *, seed: int = 0, stat: Any = np.mean) -> tuple[float, float]:
-    """95% percentile-bootstrap interval of ``stat`` (NaN, NaN for fewer than 2 values)."""
-    x = np.asarray(values, dtype=float)
-    if len(x) < 2:
-        return (math.nan, math.nan)
-    rng = np.random.default_rng(seed)
-    samples = stat(x[rng.integers(0, len(x), size=(BOOTSTRAP_SAMPLES, len(x)))], axis=1)
-    lo, hi = np.percentile(samples, [2.5, 97.5])
-    return (float(lo), float(hi))
-
-
-def iqm(values: Sequence[float]) -> float:
-    """Interquartile mean: drop the lowest and highest quarter (``floor(n/4)`` each), average the rest."""
-    x = np.sort(np.asarray(values, dtype=float))
-    if len(x) == 0:
-        return math.nan
-    k = len(x) // 4
-    return float(np.mean(x[k:len(x) - k]))
-
-
-def _iqm_axis(x: np.ndarray, axis: int) -> np.ndarray:
-    x = np.sort(x, axis=axis)
-    k = x.shape[axis] // 4
-    iqm: np.ndarray = np.mean(np.take(x, range(k, x.shape[axis] - k), axis=axis), axis=axis)
-    return iqm
-
+__all__ = [
+    "Average", "Table", "TableRow", "reduction", "reduction_ci", "table_one", "to_csv", "to_latex", "to_markdown",
+]
 
 def reduction(acp: MethodResult | None, other: MethodResult | None) -> float | None:
     """``100 (1 - n_tot(ACP) / n_tot(X))``; 100 where X did not converge; None where undefined."""
     if acp is None or other is None or not acp.reached:
         return None
-    if not other.reached:
-        return 100.0
-    return 100.0 * (1.0 - acp.mean("n_tot") / other.mean("n_tot"))
+    return stats.reduction(acp.values("n_tot"), other.values("n_tot") if other.reached else None)
 
 
-def reduction_ci(acp: MethodResult | None, other: MethodResult | None, seed: int = 0) -> tuple[float, float]:
-    """Bootstrap over the seeds of both methods independently (NaN where undefined)."""
+def reduction_ci(acp: MethodResult | None, other: MethodResult | None) -> tuple[float, float]:
+    """Stratified-bootstrap interval over the seeds of both methods (NaN where undefined)."""
     if acp is None or other is None or not acp.reached or not other.reached:
         return (math.nan, math.nan)
-    a, o = np.asarray(acp.values("n_tot")), np.asarray(other.values("n_tot"))
-    if len(a) < 2 or len(o) < 2:
-        return (math.nan, math.nan)
-    rng = np.random.default_rng(seed)
-    ma = a[rng.integers(0, len(a), size=(BOOTSTRAP_SAMPLES, len(a)))].mean(axis=1)
-    mo = o[rng.integers(0, len(o), size=(BOOTSTRAP_SAMPLES, len(o)))].mean(axis=1)
-    lo, hi = np.percentile(100.0 * (1.0 - ma / mo), [2.5, 97.5])
-    return (float(lo), float(hi))
+    return stats.reduction_interval(acp.values("n_tot"), other.values("n_tot"))
+
+
+def _runs(acp: MethodResult | None, other: MethodResult | None) -> stats.TaskRuns:
+    """A task of an average: ACP's n_tot per seed, and X's (None: X did not converge)."""
+    assert acp is not None and other is not None  # only tasks with a reduction are averaged
+    return (tuple(acp.values("n_tot")), tuple(other.values("n_tot")) if other.reached else None)
 
 
 @dataclass(frozen=True)
@@ -107,9 +77,12 @@ class TableRow:
 
 @dataclass(frozen=True)
 class Average:
+    """ACP's reduction against one method, averaged over tasks."""
+
     against: str
     tasks: tuple[str, ...]
-    values: tuple[float, ...]
+    values: tuple[float, ...]  #: the reduction on each task, percent
+    runs: tuple[stats.TaskRuns, ...] = ()  #: each task's seeds, for the intervals
 
     @property
     def mean(self) -> float:
@@ -117,15 +90,15 @@ class Average:
 
     @property
     def iqm(self) -> float:
-        return iqm(self.values)
+        return stats.iqm(self.values)
 
     @property
     def ci(self) -> tuple[float, float]:
-        return bootstrap_ci(self.values)
+        return stats.reductions_interval(self.runs, lambda v: float(np.mean(v)))
 
     @property
     def iqm_ci(self) -> tuple[float, float]:
-        return bootstrap_ci(self.values, stat=_iqm_axis)
+        return stats.reductions_interval(self.runs, stats.iqm)
 
 
 @dataclass(frozen=True)
@@ -161,10 +134,12 @@ def table_one(collection: Collection) -> Table:
         rows.append(row)
     averages = {}
     for x in COMPARED:
-        used = [(row.task, row.reductions[x]) for row in rows if row.reductions[x] is not None]
+        used = [row for row in rows if row.reductions[x] is not None]
         if x == NP:  # the paper averages against NP only where NP converged
-            used = [(t, v) for t, v in used if (r := _row(rows, t).results[NP]) is not None and r.reached]
-        averages[x] = Average(x, tuple(t for t, _ in used), tuple(float(v) for t, v in used if v is not None))
+            used = [row for row in used if (r := row.results[NP]) is not None and r.reached]
+        averages[x] = Average(x, tuple(row.task for row in used),
+                              tuple(float(v) for row in used if (v := row.reductions[x]) is not None),
+                              tuple(_runs(row.results[ACP], row.results[x]) for row in used))
     return Table(tuple(rows), averages, tuple(dict.fromkeys(problems)))
 
 
@@ -230,7 +205,7 @@ def _value(row: TableRow, method: str, key: str, *, ci: bool, fmt: str) -> str:
         return dash + (f" ({r.n_reached}/{r.seeds} reached)" if fmt == "markdown" else "")
     text = _k(r.mean(key))
     if ci and key in ("n_tot", "n_fine", "n_fro"):
-        text += _ci_k(bootstrap_ci(r.values(key)))
+        text += _ci_k(stats.mean_interval(r.values(key)))
     if key == "n_tot" and row.best == method:
         text = {"latex": f"\\textbf{{{text}}}", "markdown": f"**{text}**", "csv": text}[fmt]
     return text
@@ -254,7 +229,8 @@ def to_markdown(table: Table) -> str:
         cells = [_value(row, m, k, ci=True, fmt="markdown") for m, k, _ in COLUMNS]
         cells += [_pct(row.reductions[x]) + _ci_pct(row.reduction_cis[x]) for x in COMPARED]
         lines.append(f"| {_name(row.task)} | " + " | ".join(cells) + " |")
-    lines += ["", "Average sample reduction of ACP (over tasks; 95% bootstrap CI over tasks):", ""]
+    lines += ["", "Average sample reduction of ACP (over tasks; 95% stratified-bootstrap CI: the seeds resampled "
+              "within each task):", ""]
     lines += ["| against | tasks | mean | IQM |", "|---|---:|---:|---:|"]
     for x, avg in table.averages.items():
         lines.append(f"| {METHODS[x].label} | {len(avg.values)} | {_pct(avg.mean if avg.values else None)}"
@@ -321,7 +297,7 @@ def to_csv(table: Table) -> str:
             defined = r is not None and (k != "n_tot" or r.reached)
             out.append(num(r.mean(k)) if defined and r is not None else "")
             if k in ("n_tot", "n_fine", "n_fro"):
-                ci = bootstrap_ci(r.values(k)) if defined and r is not None else (math.nan, math.nan)
+                ci = stats.mean_interval(r.values(k)) if defined and r is not None else (math.nan, math.nan)
                 out += [num(ci[0]), num(ci[1])]
         for m in TABLE_METHODS:
             r = row.results[m]
@@ -337,73 +313,4 @@ def to_csv(table: Table) -> str:
             cells[header.index(f"reduction_vs_{x}_ci_low")] = num(ci[0])
             cells[header.index(f"reduction_vs_{x}_ci_high")] = num(ci[1])
             w.writerow([*cells, ""])
-    return buf.getvalue()
-
-
-# -- ablations -------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class AblationRow:
-    task: str
-    acp: MethodResult | None
-    no_ext: MethodResult | None
-    no_res: MethodResult | None
-
-    def of(self, method: str) -> MethodResult | None:
-        """The result of ``method`` (ACP or one of its ablations) in this row."""
-        return {ACP: self.acp, ACP_NO_EXT: self.no_ext, ACP_NO_RES: self.no_res}[method]
-
-    def gain(self, other: MethodResult | None) -> float | None:
-        """Percent fewer steps of ACP than the ablated variant (the paper: 10.4%, 22.1%)."""
-        return reduction(self.acp, other)
-
-
-def ablation_table(collection: Collection) -> list[AblationRow]:
-    rows = []
-    for task in collection.tasks:
-        acp, ext, res = (collection.results.get((task, m)) for m in (ACP, ACP_NO_EXT, ACP_NO_RES))
-        if ext is not None or res is not None:
-            rows.append(AblationRow(task, acp, ext, res))
-    return rows
-
-
-def ablation_markdown(rows: list[AblationRow]) -> str:
-    if not rows:
-        return f"No ablation studies (methods {', '.join(ABLATIONS)}) in this storage.\n"
-    lines = ["Ablations: n_tot in thousands (mean, 95% bootstrap CI, seeds); fewer steps of ACP than without "
-             "the component (the paper: 10.4% with the extended step limit, 22.1% with the residual actor).", "",
-             "| Environment | ACP | no ext. step limit | no residual | fewer steps with ext. | fewer with residual |",
-             "|---|---:|---:|---:|---:|---:|"]
-
-    def cell(r: MethodResult | None) -> str:
-        if r is None:
-            return "n/a"
-        if not r.reached:
-            return f"− ({r.seeds} seeds)"
-        return f"{_k(r.mean('n_tot'))}{_ci_k(bootstrap_ci(r.values('n_tot')))} ({r.seeds})"
-
-    for row in rows:
-        lines.append(f"| {_name(row.task)} | {cell(row.acp)} | {cell(row.no_ext)} | {cell(row.no_res)} | "
-                     f"{_pct(row.gain(row.no_ext))} | {_pct(row.gain(row.no_res))} |")
-    for label, attr in (("extended step limit", "no_ext"), ("residual architecture", "no_res")):
-        gains = [g for row in rows if (g := row.gain(getattr(row, attr))) is not None]
-        if gains:
-            lines.append(f"\nMean over {len(gains)} task(s), {label}: {np.mean(gains):.1f}% fewer steps"
-                         f"{_ci_pct(bootstrap_ci(gains))}.")
-    return "\n".join(lines) + "\n"
-
-
-def ablation_csv(rows: list[AblationRow]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["env", "acp_n_tot", "acp_seeds", "no_ext_n_tot", "no_ext_seeds", "no_res_n_tot", "no_res_seeds",
-                "gain_ext_percent", "gain_res_percent"])
-    for row in rows:
-        cells: list[str] = [_name(row.task)]
-        for r in (row.acp, row.no_ext, row.no_res):
-            cells += ["", ""] if r is None else [f"{r.mean('n_tot'):.6g}" if r.reached else "", str(r.seeds)]
-        for g in (row.gain(row.no_ext), row.gain(row.no_res)):
-            cells.append("" if g is None else f"{g:.6g}")
-        w.writerow(cells)
     return buf.getvalue()
