@@ -18,8 +18,6 @@ training is not counted (the expert is assumed given).
 
 from __future__ import annotations
 
-import enum
-import json
 import logging
 import math
 import os
@@ -28,7 +26,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -39,12 +36,13 @@ from .envs import make_vec_env
 from .errors import ConfigError, DataError, TaskError
 from .evaluation import VectorEvaluator
 from .experts import Expert, ExpertConfig, get_expert
-from .finetune import CurvePoint, FineTuneConfig, Reporter, UpdateStats, fine_tune
+from .finetune import FineTuneConfig, Reporter, fine_tune
 from .methods import Method
 from .normalization import Normalizer, observation_statistics, return_statistics, wrap_vec_normalize
 from .policies import build_policy, policy_spec
-from .pretraining import FitReport, behavioural_cloning, critic_targets, pretrain_critic, rollout_policy
+from .pretraining import behavioural_cloning, critic_targets, pretrain_critic, rollout_policy
 from .provenance import collect_provenance
+from .results import PipelineResult
 from .seeding import stage_seeds, torch_threads
 from .tasks import TaskSpec
 
@@ -189,72 +187,6 @@ class PipelineConfig:
             "eval": asdict(self.eval),
             "expert": asdict(self.expert),
         }
-
-
-@dataclass(frozen=True)
-class PipelineResult:
-    """The outcome of one pipeline run, with where it came from."""
-
-    env_id: str
-    method: str
-    seed: int
-    n_exp: int
-    n_rol: int
-    n_fro: int
-    n_fine: int
-    reached: bool
-    target: float
-    final_return: float
-    pretrained_return: float | None  #: return of the pretrained policy before fine-tuning (step 0)
-    eval_steps: int  #: evaluation steps, not part of n_tot
-    curve: tuple[CurvePoint, ...]
-    wall_seconds: dict[str, float]
-    seeds: dict[str, int]
-    config: dict[str, Any]
-    provenance: dict[str, Any]
-    expert: dict[str, Any] | None = None
-    bc: FitReport | None = None
-    critic: FitReport | None = None
-    t_ext: int | None = None
-    pirl_value_losses: tuple[float, ...] = ()
-    #: ACP: rollout steps kept as critic targets and left out (t >= T; tail too short after a cut)
-    critic_targets: dict[str, int] | None = None
-    early_updates: tuple[UpdateStats, ...] = ()  #: per-update PPO statistics of the first updates
-
-    @property
-    def critic_heldout_ev(self) -> float | None:
-        """Explained variance of the pretrained critic on held-out rollout episodes (ACP)."""
-        return None if self.critic is None else self.critic.validation_explained_variance
-
-    @property
-    def n_tot(self) -> int:
-        return self.n_exp + self.n_rol + self.n_fro + self.n_fine
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["n_tot"] = self.n_tot
-        d["critic_heldout_ev"] = self.critic_heldout_ev
-        d["curve"] = {
-            "steps": [p.steps for p in self.curve],
-            "mean": [p.mean for p in self.curve],
-            "std": [p.std for p in self.curve],
-            "eval_steps": [p.eval_steps for p in self.curve],
-        }
-        d["pirl_value_losses"] = list(self.pirl_value_losses)
-        return d
-
-    def to_json(self, **kwargs: Any) -> str:
-        return json.dumps(self.to_dict(), default=_json_default, **kwargs)
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, (np.integer, np.floating)):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, enum.Enum):
-        return value.value
-    raise TypeError(f"cannot serialise {type(value).__name__}")
 
 
 def _check_demonstrations(demos: Trajectories, task: TaskSpec, obs_dim: int, act_dim: int) -> None:
