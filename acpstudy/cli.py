@@ -19,6 +19,7 @@ from typing import Any
 from .cli_args import (
     Parser,
     add_pipeline_arguments,
+    cli_message,
     non_negative_int,
     pipeline_params,
     positive_int,
@@ -263,7 +264,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with sigterm_as_interrupt():
             return int(args.handler(args))
     except AcpStudyError as exc:
-        print(f"acpstudy: error: {exc}", file=sys.stderr)
+        print(f"acpstudy: error: {cli_message(str(exc))}", file=sys.stderr)
         return 2
     except StorageInternalError as exc:  # the storage failed under us: its own reason, one line
         from .storage import _first_line

@@ -19,6 +19,7 @@ from .methods import ACP, TABLE_METHODS
 __all__ = [
     "Parser",
     "add_pipeline_arguments",
+    "cli_message",
     "non_negative_int",
     "number",
     "pipeline_params",
@@ -128,6 +129,27 @@ def pipeline_params(args: argparse.Namespace) -> dict[str, Any]:
         name, value = parse_assignment(text)
         params[name] = value
     return params
+
+
+#: Library errors name what to change as the Python API spells it (``update=True``); the CLI's
+#: one-line error says it with the flag that sets it.
+FLAGS = {
+    "r_max=VALUE": "--r-max VALUE",
+    "extended_step_limit=False": "--no-extended-step-limit",
+    "update=True": "--update",
+    "replace=True": "--replace",
+    "bank=PATH": "--bank PATH",
+    "only=": "--search ",
+    "ranges=": "--range ",
+    "another study name": "another --study name",
+}
+
+
+def cli_message(message: str) -> str:
+    """A library error's message in the CLI's words (its flags instead of keyword arguments)."""
+    for api, flag in FLAGS.items():
+        message = message.replace(api, flag)
+    return message
 
 
 class _NoInterruptTraceback(logging.Filter):

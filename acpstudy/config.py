@@ -156,18 +156,10 @@ class PPOConfig:
 def _schedule(value: float, kind: Schedule) -> Any:
     if kind == "constant":
         return value
-    # SB3 calls schedules with progress_remaining, going from 1 to 0 over training.
-    return _LinearSchedule(value)
+    # The zoo's ``lin_<x>``, as the zoo builds it: x * progress_remaining (1 -> 0 over training).
+    from rl_zoo3.utils import linear_schedule
 
-
-@dataclass(frozen=True)
-class _LinearSchedule:
-    """The zoo's ``lin_<x>``: ``x * progress_remaining`` (picklable, unlike a lambda)."""
-
-    initial: float
-
-    def __call__(self, progress_remaining: float) -> float:
-        return progress_remaining * self.initial
+    return linear_schedule(value)
 
 
 @dataclass(frozen=True)

@@ -113,7 +113,7 @@ class PipelineConfig:
             if self.task.r_max is None:
                 raise ConfigError(
                     f"ACP's extended step limit needs the reward bound r_max of {self.task.env_id}: "
-                    "give --r-max, or disable it with --no-extended-step-limit"
+                    "give r_max=VALUE, or disable it with extended_step_limit=False"
                 )
             self.t_ext  # noqa: B018 - validates tau against r_max / (1 - gamma)
 

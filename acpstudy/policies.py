@@ -17,9 +17,11 @@ from typing import Any
 import gymnasium as gym
 import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.utils import ConstantSchedule
 from torch import nn
 
 from .config import ACTIVATIONS, PPOConfig
+from .seeding import torch_seeded
 
 __all__ = [
     "ResidualActorCriticPolicy",
@@ -129,8 +131,9 @@ def build_policy(
     seed: int,
 ) -> ActorCriticPolicy:
     """A fresh policy on the CPU with weights drawn from ``seed``."""
-    th.manual_seed(seed)
-    return policy_class(observation_space, action_space, lambda _: 0.0, **policy_kwargs).to("cpu")
+    with torch_seeded(seed):  # SB3 draws the initial weights from torch's global generator
+        # the learning-rate schedule is PPO's to set; building the policy needs one
+        return policy_class(observation_space, action_space, ConstantSchedule(0.0), **policy_kwargs).to("cpu")
 
 
 def actor_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:

@@ -32,6 +32,7 @@ from .envs import make_env
 from .errors import DataError
 from .normalization import Normalizer
 from .policies import actor_parameters, critic_parameters
+from .seeding import torch_seeded
 from .tasks import TaskSpec
 
 __all__ = [
@@ -196,14 +197,14 @@ def rollout_policy(
     check_positive_int("n_rol", n_steps)
     env = make_env(task.env_id, max_episode_steps=max_episode_steps)
     env.action_space.seed(seed)
-    th.manual_seed(seed)
     rec = TrajectoryRecorder()
     obs, _ = env.reset(seed=seed)
-    while len(rec) < n_steps or (whole_episodes and rec.in_episode):
-        action, _ = policy.predict(normalizer.observations(obs[None]), deterministic=False)
-        next_obs, reward, terminated, truncated, _ = env.step(action[0])
-        rec.add(obs, action[0], float(reward), terminated, truncated)
-        obs = env.reset()[0] if (terminated or truncated) else next_obs
+    with torch_seeded(seed):  # predict samples the actions from torch's global generator
+        while len(rec) < n_steps or (whole_episodes and rec.in_episode):
+            action, _ = policy.predict(normalizer.observations(obs[None]), deterministic=False)
+            next_obs, reward, terminated, truncated, _ = env.step(action[0])
+            rec.add(obs, action[0], float(reward), terminated, truncated)
+            obs = env.reset()[0] if (terminated or truncated) else next_obs
     env.close()
     return rec.build(
         env_id=task.env_id,

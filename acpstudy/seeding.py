@@ -11,11 +11,12 @@ from __future__ import annotations
 import contextlib
 import os
 import zlib
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
-__all__ = ["STAGES", "stage_seed", "stage_seeds", "torch_threads", "training_threads"]
+__all__ = ["STAGES", "stage_seed", "stage_seeds", "torch_seeded", "torch_threads", "training_threads"]
 
 STAGES = ("demonstrations", "bc", "rollouts", "critic", "finetune", "evaluation")
 
@@ -31,6 +32,17 @@ def stage_seed(seed: int, stage: str) -> int:
 def stage_seeds(seed: int) -> dict[str, int]:
     """The seed of every stage for run seed ``seed``."""
     return {stage: stage_seed(seed, stage) for stage in STAGES}
+
+
+@contextlib.contextmanager
+def torch_seeded(seed: int) -> Iterator[None]:
+    """Torch's global generator seeded with ``seed`` inside the body and restored after: SB3 draws
+    initial weights and ``predict`` samples from it, and a library call must not reseed its caller."""
+    import torch
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        yield
 
 
 def training_threads() -> int:

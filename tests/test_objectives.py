@@ -64,7 +64,7 @@ def test_searching_a_few_dimensions_leaves_the_rest_at_their_defaults(ip_task: T
     assert next(d for d in space.dimensions if d.name == "n_rol").high == 400
     trial = optuna.create_study().ask()
     assert set(space.sample(trial)) == {"ppo.learning_rate", "n_rol"}  # n_exp etc.: the defaults
-    with pytest.raises(ConfigError, match="--search n_rol: not a searched dimension of np"):
+    with pytest.raises(ConfigError, match="only=n_rol: not a searched dimension of np"):
         search_space("np", ip_task, only=("ppo.learning_rate", "n_rol"))
 
 

@@ -36,8 +36,9 @@ def serve_dashboard(storage_url: str | None = None, *, host: str = "127.0.0.1", 
     if not is_loopback(host):
         log.warning("optuna-dashboard has no authentication and can write notes and attributes: anyone who "
                     "reaches %s:%d can read and change the studies", host, port)
-    print(f"optuna-dashboard for {redact(storage_url or 'sqlite:///acpstudy.db')} at http://{host}:{port}/ "
-          f"(artifacts: {location})", flush=True)
+    logging.getLogger("acpstudy.progress").info(  # the CLI shows it at its default verbosity
+        "optuna-dashboard for %s at http://%s:%d/ (artifacts: %s)", redact(storage_url or "sqlite:///acpstudy.db"),
+        host, port, location)
     run_server(storage, host=host, port=port, artifact_store=artifact_store(location))
 
 

@@ -62,7 +62,7 @@ class BankEntry:
 def _default_bank() -> Path:
     bank = bank_dir()
     if bank is None:
-        raise ExpertError("no expert bank: $ACPSTUDY_EXPERT_BANK is 'none' and no --bank was given")
+        raise ExpertError("no expert bank: $ACPSTUDY_EXPERT_BANK is 'none' and no bank=PATH was given")
     return bank
 
 
@@ -109,7 +109,7 @@ def train_into_bank(env_id: str, config: ExpertConfig | None = None, *, bank: Pa
         if old.fingerprint == fingerprint:
             return old
         if not replace:
-            raise ExpertError(f"the bank already holds another {task.env_id} expert ({folder}); pass --replace")
+            raise ExpertError(f"the bank already holds another {task.env_id} expert ({folder}); pass replace=True")
     snapshots = bank / ".snapshots" / task.env_id
     expert = train_expert(task, config, snapshot_dir=snapshots, progress=progress)
     expert.info = ExpertInfo.from_dict({**expert.info.to_dict(), "source": "bank", "cache_key": ""})

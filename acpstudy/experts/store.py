@@ -113,10 +113,11 @@ def train_expert(
 
 
 def _progress_writer(task: TaskSpec, algo: str) -> Any:
-    import sys
+    """Progress lines of an expert training, on the ``acpstudy.progress`` logger (the CLI shows it)."""
+    progress_log = logging.getLogger("acpstudy.progress")
 
     def say(message: str) -> None:
-        print(f"expert {algo} {task.env_id}: {message}", file=sys.stderr, flush=True)  # noqa: T201 - progress
+        progress_log.info("expert %s %s: %s", algo, task.env_id, message)
 
     return say
 

@@ -286,12 +286,12 @@ def search_space(
     if only is not None:
         if outside := [name for name in only if name not in dims]:
             searched = ", ".join(dims)
-            raise ConfigError(f"--search {', '.join(outside)}: not a searched dimension of {method} ({searched})")
+            raise ConfigError(f"only={','.join(outside)}: not a searched dimension of {method} ({searched})")
         dims = {name: d for name, d in dims.items() if name in only}
     fixed = {name: convert(lookup(name), value) for name, value in (fixed or {}).items()}
     for name, (low, high) in (ranges or {}).items():
         if name not in dims:
-            raise ConfigError(f"--range {name}: not a searched dimension of {method} ({', '.join(dims)})")
+            raise ConfigError(f"ranges={name}: not a searched dimension of {method} ({', '.join(dims)})")
         dims[name] = dims[name].with_bounds(float(low), float(high))
     for name, values in (grid or {}).items():
         param = lookup(name)

@@ -125,14 +125,14 @@ def create_study(
         if old.identity() != spec.identity():
             raise ConfigError(
                 f"study {name!r} exists for task {old.task}, method {old.method}, direction {old.direction}; "
-                f"not {spec.task}, {spec.method}, {spec.direction}: choose another --study name"
+                f"not {spec.task}, {spec.method}, {spec.direction}: choose another study name"
             )
         changes = old.differences(spec)
         if changes:
             frozen = list(dict.fromkeys(field for field, _ in changes if field not in UPDATABLE))
             if frozen or not update:
                 advice = (f"{', '.join(frozen)} cannot change once trials ran: give the study's own or another "
-                          "--study name" if frozen else "pass --update to change them")
+                          "study name" if frozen else "pass update=True to change them")
                 raise ConfigError(f"study {name!r} exists with other settings: {'; '.join(c for _, c in changes)} "
                                   f"({advice})")
             study.set_user_attr(SPEC_ATTR, spec.to_dict())
