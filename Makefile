@@ -7,7 +7,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install system-deps main test lint bench clean
+.PHONY: install system-deps main test test-all lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -43,8 +43,13 @@ main: install
 	$(BIN)/acpstudy export --storage $(MAIN_STORAGE) --out acpstudy-report --workers 2
 	@echo "Browse the studies: $(BIN)/acpstudy dashboard --storage $(MAIN_STORAGE)   (then open http://127.0.0.1:8080)"
 
-# The whole test suite; PostgreSQL tests run when ACPSTUDY_TEST_POSTGRES_URL is set (.ci/run sets it).
+# The tests CI runs: everything but the slow tier, and of that the integration tests (real worker
+# processes on SQLite and PostgreSQL, the console script, ACP end to end on Hopper). PostgreSQL tests
+# run when ACPSTUDY_TEST_POSTGRES_URL is set (.ci/run sets it). `make test-all`: the slow tier too.
 test: install system-deps
+	$(BIN)/python -m pytest -q -ra -m "not slow or integration"
+
+test-all: install system-deps
 	$(BIN)/python -m pytest -q -ra
 
 # ruff, and mypy --strict on the package (strict = true in pyproject.toml); .ci/run runs it first.

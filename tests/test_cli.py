@@ -108,6 +108,7 @@ def test_each_method_runs_and_accounts_its_steps_on_inverted_pendulum(
 
 
 @pytest.mark.slow
+@pytest.mark.integration
 def test_the_console_script_runs_in_a_real_process(cache_dir: Path) -> None:
     exe = Path(sys.executable).with_name("acpstudy")
     proc = subprocess.run(

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from acpstudy.demonstrations import collect_demonstrations
 from acpstudy.envs import make_env
 from acpstudy.errors import ConfigError, ExpertError
 from acpstudy.experts import (
     Expert,
     centre_return,
-    collect_demonstrations,
     expert_target,
     load_expert,
     random_return,

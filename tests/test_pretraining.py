@@ -72,6 +72,11 @@ def test_rollouts_are_whole_episodes_up_to_the_step_limit(ip_task: TaskSpec, ip_
     ends = np.flatnonzero(rollouts.truncated)
     assert np.all(rollouts.timesteps[ends] == 1199)
     assert rollouts.timesteps.max() <= 1199
+    # ... and with a limit the BC policy outlasts, episodes are truncated, every one at the limit
+    # (above, where every episode may terminate first, the check could pass with none truncated)
+    short = rollout_policy(policy, ip_task, norm, 50, max_episode_steps=20, seed=0, whole_episodes=True)
+    cut = np.flatnonzero(short.truncated)
+    assert cut.size > 0 and np.all(short.timesteps[cut] == 19) and short.timesteps.max() <= 19
     # observations are stored raw, not normalised: the first is the environment's own
     from acpstudy.envs import make_env
 

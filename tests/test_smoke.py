@@ -37,7 +37,9 @@ def _briefly_trained_expert(task) -> Expert:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env_id", PAPER_TASKS)
+@pytest.mark.parametrize(
+    "env_id", [pytest.param(t, marks=pytest.mark.integration) if t == "Hopper-v5" else t for t in PAPER_TASKS]
+)
 def test_each_paper_task_runs_acp_end_to_end(env_id: str, tmp_path: Path) -> None:
     task = _task(env_id)
     expert = _briefly_trained_expert(task)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from acpstudy.experts import ExpertConfig, train_expert
@@ -16,6 +17,7 @@ def _weights(threads: int) -> list[torch.Tensor]:
     return [p.detach().clone() for p in expert.model.policy.parameters()]
 
 
+@pytest.mark.slow  # two expert trainings (about 12 s here)
 def test_an_expert_is_the_same_whatever_the_callers_thread_count() -> None:
     before = torch.get_num_threads()
     try:

@@ -48,6 +48,7 @@ def _export(capsys: pytest.CaptureFixture[str], url: str, out: Path, *extra: str
     return rc, captured.out, captured.err
 
 
+@pytest.mark.slow  # the four real studies of conftest.py (about 2 minutes here)
 def test_table_one_in_three_formats_recomputed_from_the_trials(storage_copy: str, tmp_path: Path,
                                                                capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "report"
@@ -112,6 +113,7 @@ def test_table_one_in_three_formats_recomputed_from_the_trials(storage_copy: str
     assert all(s["seeds"] == list(REEVAL) for s in report["sources"])
 
 
+@pytest.mark.slow  # the four real studies of conftest.py (about 2 minutes here)
 def test_figures_and_note_go_into_the_studies(storage_copy: str, tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     rc, _, err = _export(capsys, storage_copy, tmp_path / "r")
@@ -145,6 +147,7 @@ def test_a_storage_without_studies(tmp_path: Path, capsys: pytest.CaptureFixture
     assert rc == 2 and "does not exist" in err and not (tmp_path / "missing.db").exists()
 
 
+@pytest.mark.slow  # the four real studies of conftest.py (about 2 minutes here)
 def test_a_study_lacking_a_method_gives_a_partial_table(storage_copy: str, tmp_path: Path,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
     optuna.delete_study(study_name="ip-pirl", storage=storage_copy)
@@ -166,6 +169,7 @@ def _corrupt(url: str, trial_id: int, key: str, value: object) -> None:
     assert n == 1
 
 
+@pytest.mark.slow  # the four real studies of conftest.py (about 2 minutes here)
 def test_corrupted_attributes_are_reported_not_raised(storage_copy: str, tmp_path: Path,
                                                       capsys: pytest.CaptureFixture[str]) -> None:
     storage = open_storage(storage_copy, heartbeat=False, create=False)
@@ -194,11 +198,13 @@ def test_corrupted_attributes_are_reported_not_raised(storage_copy: str, tmp_pat
     assert row["missing"] == "ap" and row["ap_n_tot"] == ""
 
 
+@pytest.mark.slow  # the four real studies of conftest.py (about 2 minutes here)
 def test_unknown_format(storage_copy: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rc, _, err = _export(capsys, storage_copy, tmp_path / "r", "--format", "html")
     assert rc == 2 and "unknown export format 'html'" in err and not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow  # the four real studies of conftest.py (about 2 minutes here)
 def test_export_of_one_task(storage_copy: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """``--task`` re-evaluates and reports only that task: another task's study (here one without
     a finished trial, which an unfiltered export warns about) is left alone."""
@@ -222,6 +228,7 @@ def test_export_of_one_task(storage_copy: str, tmp_path: Path, capsys: pytest.Ca
     assert "its tasks: InvertedDoublePendulum-v5, InvertedPendulum-v5" in err and not (tmp_path / "hop").exists()
 
 
+@pytest.mark.slow  # the four real studies of conftest.py (about 2 minutes here)
 def test_reevaluation_of_one_method(storage_copy: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """``--reeval-method acp`` re-runs only ACP's best trial; AP, whose re-evaluation is gone,
     is reported from its search trial, not re-run."""

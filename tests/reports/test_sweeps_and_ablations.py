@@ -17,6 +17,7 @@ QUICK = ["--seeds", "1", "--fix", "bc.epochs=20", "--fix", "critic.epochs=20", "
          "--fix", "eval.episodes=5"]
 
 
+@pytest.mark.slow  # real sweep studies
 def test_rollout_and_expert_sweeps(tmp_path: Path, cache_dir: Path, ip_expert,
                                    capsys: pytest.CaptureFixture[str]) -> None:
     url = f"sqlite:///{tmp_path / 'sweeps.db'}"
@@ -42,6 +43,7 @@ def test_rollout_and_expert_sweeps(tmp_path: Path, cache_dir: Path, ip_expert,
         assert (tmp_path / "r" / "figures" / f"{name}.png").stat().st_size > 1000
 
 
+@pytest.mark.slow  # the four real studies of conftest.py
 def test_ablation_table(storage_copy: str, tmp_path: Path, cache_dir: Path,
                         capsys: pytest.CaptureFixture[str]) -> None:
     make_studies(storage_copy, cache_dir, ("acp-no-ext",))

@@ -36,6 +36,7 @@ def study_name():
 
 
 @pytest.mark.slow
+@pytest.mark.integration
 def test_three_workers_on_postgresql(study_name: str, quick_spec, cache_dir: Path, tmp_path: Path, ip_expert) -> None:
     assert URL is not None
     artifacts = str(tmp_path / "artifacts")

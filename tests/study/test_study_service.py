@@ -35,14 +35,24 @@ def test_a_study_describes_itself_and_resumes(tmp_path: Path, quick_spec, cache_
 def test_another_task_method_or_direction_is_refused(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
     url = f"sqlite:///{tmp_path / 's.db'}"
     create_study("s", quick_spec(), storage_url=url, cache_dir=cache_dir)
-    before = (tmp_path / "s.db").read_bytes()
+    before = _contents(url)
     with pytest.raises(ConfigError, match="exists for task InvertedPendulum-v5, method ap"):
         create_study("s", quick_spec(method="np"), storage_url=url, cache_dir=cache_dir)
+    assert _contents(url) == before  # the refused create wrote nothing
     optuna.create_study(study_name="max", storage=url, direction="maximize")
     with pytest.raises(ConfigError, match="exists with direction maximize, not minimize"):
         create_study("max", quick_spec(), storage_url=url, cache_dir=cache_dir)
     assert StudySpec.from_dict(optuna.load_study(study_name="s", storage=url).user_attrs[SPEC_ATTR]).method == "ap"
-    del before
+
+
+def _contents(url: str) -> list[tuple[str, dict[str, object], list[tuple[int, str, dict[str, object]]]]]:
+    """What a storage holds, study by study (the SQLite file's bytes say nothing in WAL mode: a
+    write may sit in the -wal file)."""
+    out = []
+    for s in optuna.get_all_study_summaries(url):
+        trials = optuna.load_study(study_name=s.study_name, storage=url).get_trials(deepcopy=False)
+        out.append((s.study_name, dict(s.user_attrs), [(t.number, t.state.name, dict(t.user_attrs)) for t in trials]))
+    return out
 
 
 def _cli_error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:

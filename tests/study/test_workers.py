@@ -76,6 +76,7 @@ def test_four_workers_share_one_sqlite_file(tmp_path: Path, quick_spec, cache_di
     assert len(workers) >= 3  # the trials were spread over the workers
 
 
+@pytest.mark.integration
 def test_a_killed_worker_leaves_no_trial_running(tmp_path: Path, quick_spec, cache_dir: Path, ip_expert) -> None:
     url = f"sqlite:///{tmp_path / 'kill.db'}"
     # NP does not reach G_tar within 4096 steps (it needs ~10k): every trial runs its whole budget,
@@ -106,6 +107,7 @@ def test_a_killed_worker_leaves_no_trial_running(tmp_path: Path, quick_spec, cac
     assert not own & {k for k in failed.system_attrs if k.startswith("artifacts:")}
 
 
+@pytest.mark.integration
 def test_sigterm_marks_the_trial_and_stops_cleanly(tmp_path: Path, quick_spec, cache_dir: Path, ip_expert) -> None:
     url = f"sqlite:///{tmp_path / 'term.db'}"
     create_study("term", quick_spec(budget=4096, method="np"), storage_url=url, cache_dir=cache_dir)
