@@ -30,24 +30,23 @@ __all__ = [
 ]
 
 
-def positive_int(text: str) -> int:
+def _integer(text: str, minimum: int, requirement: str) -> int:
+    """An integer flag: ``1e6`` and ``1_000_000`` are step counts too."""
     try:
         value = int(float(text)) if "e" in text.lower() else int(text.replace("_", ""))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"must be {requirement}, got {text!r}")
     return value
+
+
+def positive_int(text: str) -> int:
+    return _integer(text, 1, "a positive integer")
 
 
 def non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
+    return _integer(text, 0, ">= 0")
 
 
 def number(text: str) -> float:

@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["SEED_KEYS", "SeedCurve", "SeedResult", "TrialRecord"]
+__all__ = ["SEED_KEYS", "SeedCurve", "SeedResult", "SeedSummary", "TrialRecord"]
 
 #: The step counts (and ``reached``) every stored per-seed record has; the rest came later.
 SEED_KEYS = ("n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached")
@@ -128,8 +128,36 @@ class SeedCurve:
         return cls(None if seed is None else int(seed), steps, mean, std)
 
 
+class SeedSummary:
+    """Summaries of ``per_seed`` (a tuple of :class:`SeedResult`), for the records that hold one."""
+
+    per_seed: tuple[SeedResult, ...]
+
+    @property
+    def seeds(self) -> int:
+        return len(self.per_seed)
+
+    @property
+    def reached(self) -> bool:
+        """Every seed reached G_tar within the budget."""
+        return bool(self.per_seed) and all(s.reached for s in self.per_seed)
+
+    @property
+    def n_reached(self) -> int:
+        return sum(s.reached for s in self.per_seed)
+
+    def values(self, key: str) -> list[float]:
+        """``key`` (a :class:`SeedResult` field: ``n_tot``, ``value``, ...) of every seed."""
+        return [float(getattr(s, key)) for s in self.per_seed]
+
+    def mean(self, key: str) -> float:
+        """Mean over seeds of ``key`` (NaN without seeds)."""
+        v = self.values(key)
+        return statistics.fmean(v) if v else math.nan
+
+
 @dataclass(frozen=True)
-class TrialRecord:
+class TrialRecord(SeedSummary):
     """What one run of the objective records on its trial: per-seed results so far and curves.
 
     Partial records (a pruned or failed trial) are valid: a seed is added after it finishes.
@@ -139,18 +167,6 @@ class TrialRecord:
     curves: tuple[SeedCurve, ...] = ()
     wall_seconds: float = 0.0  #: since the trial started
     value_rule: str = ""
-
-    def mean(self, key: str) -> float:
-        """Mean over seeds of a step count (``n_tot``, ...)."""
-        return statistics.fmean(float(getattr(s, key)) for s in self.per_seed)
-
-    @property
-    def reached(self) -> bool:
-        return bool(self.per_seed) and all(s.reached for s in self.per_seed)
-
-    @property
-    def n_reached(self) -> int:
-        return sum(s.reached for s in self.per_seed)
 
     def user_attrs(self) -> dict[str, Any]:
         """The trial user attributes of this record (summary keys only once a seed finished)."""

@@ -31,7 +31,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from ..errors import ConfigError
 from ..methods import METHODS
-from ..records import SeedCurve, SeedResult
+from ..records import SeedCurve, SeedResult, SeedSummary
 from ..storage import StorageOptions, open_storage, redact
 from ..storage.queries import best_trial
 from ..study.names import EXPERT_ATTR, SPEC_ATTR
@@ -70,7 +70,7 @@ class StudyInfo:
 
 
 @dataclass(frozen=True)
-class MethodResult:
+class MethodResult(SeedSummary):
     """One method on one task: the per-seed records of its (re-evaluated) best trial."""
 
     task: str
@@ -83,26 +83,6 @@ class MethodResult:
     source: str  #: the study the per-seed records come from (tuning or re-evaluation)
     params: dict[str, Any] = field(default_factory=dict)
     target: float | None = None  #: G_tar of the study
-
-    @property
-    def seeds(self) -> int:
-        return len(self.per_seed)
-
-    @property
-    def reached(self) -> bool:
-        return bool(self.per_seed) and all(s.reached for s in self.per_seed)
-
-    @property
-    def n_reached(self) -> int:
-        return sum(s.reached for s in self.per_seed)
-
-    def values(self, key: str) -> list[float]:
-        """``key`` (a :class:`SeedResult` field: ``n_tot``, ``value``, ...) of every seed."""
-        return [float(getattr(s, key)) for s in self.per_seed]
-
-    def mean(self, key: str) -> float:
-        v = self.values(key)
-        return sum(v) / len(v) if v else math.nan
 
 
 @dataclass(frozen=True)
