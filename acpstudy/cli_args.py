@@ -141,6 +141,7 @@ FLAGS = {
     "only=": "--search ",
     "ranges=": "--range ",
     "another study name": "another --study name",
+    "the settings name no task": "give --task (or task: in the config file)",
 }
 
 

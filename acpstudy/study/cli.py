@@ -8,12 +8,11 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import yaml
-
 from ..cli_args import Parser, add_pipeline_arguments, non_negative_int, pipeline_params, positive_int, quiet_optuna
 from ..errors import ConfigError
-from ..methods import ACP, AP, METHODS
+from ..methods import METHODS
 from ..storage import StorageOptions
+from .definition import SWEEPS, merge_settings, read_config, study_name, study_spec
 
 if TYPE_CHECKING:
     from .spec import StudySpec
@@ -39,127 +38,47 @@ def _range(text: str, name: str) -> tuple[float, float]:
     return low, high
 
 
-def _config_file(path: Path | None) -> dict[str, Any]:
-    if path is None:
-        return {}
-    if not path.is_file():
-        raise ConfigError(f"config file {str(path)!r} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {str(path)!r} is not valid YAML/JSON: {str(exc).splitlines()[0]}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {str(path)!r} must hold a mapping")
-    known = {
-        "task",
-        "method",
-        "study",
-        "storage",
-        "artifacts",
-        "sampler",
-        "pruner",
-        "sampler_options",
-        "pruner_options",
-        "seeds",
-        "seed_base",
-        "budget",
-        "target",
-        "r_max",
-        "fix",
-        "range",
-        "grid",
-        "search",
-        "expert",
-        "default_trial",
+def _settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The config file's settings (read once per command and kept on ``args``) with the flags laid
+    over them."""
+    cached = getattr(args, "_settings", None)
+    if cached is not None:
+        return dict(cached)
+    flags = {
+        "task": args.task,
+        "method": args.method,
+        "study": getattr(args, "study", None),
+        "storage": getattr(args, "storage", None),
+        "target": args.target,
+        "r_max": args.r_max,
+        "fix": {**pipeline_params(args), **_assignments(args.fix, "--fix")},
+        "range": {name: _range(v, name) for name, v in _assignments(args.range, "--range").items()},
+        "grid": {name: v.split(",") for name, v in _assignments(args.grid, "--grid").items()},
+        "search": getattr(args, "search", None) or None,
+        "seeds": args.seeds,
+        "seed_base": args.seed_base,
+        "sampler": args.sampler,
+        "pruner": args.pruner,
+        "default_trial": False if getattr(args, "no_default_trial", False) else None,
     }
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ConfigError(f"config file {str(path)!r}: unknown keys {', '.join(unknown)}")
-    return data
+    settings = merge_settings(read_config(getattr(args, "config", None)), flags)
+    args._settings = settings
+    return dict(settings)
 
 
 def spec_from_args(args: argparse.Namespace) -> StudySpec:
-    """A validated :class:`StudySpec` from ``study create/run`` flags and an optional config file."""
-    from ..experts import ExpertConfig
-    from ..objectives import search_space
-    from ..params import convert, lookup
-    from ..tasks import get_task
-    from .spec import StudySpec
-
-    cfg = _config_file(getattr(args, "config", None))
-    task_id = args.task or cfg.get("task")
-    method = args.method or cfg.get("method") or ACP
-    if not task_id:
-        raise ConfigError("give --task (or task: in the config file)")
-    target = args.target if args.target is not None else cfg.get("target")
-    r_max = args.r_max if args.r_max is not None else cfg.get("r_max")
-    task = get_task(task_id, target_return=target, r_max=r_max)
-    over = getattr(args, "over", None)
-    if over is not None and not args.method and not cfg.get("method"):
-        method = SWEEP_METHODS[over]
-    fixed: dict[str, Any] = {**(cfg.get("fix") or {}), **pipeline_params(args), **_assignments(args.fix, "--fix")}
-    fixed = {name: convert(lookup(name), value) for name, value in fixed.items()}
-    default_budget = SWEEP_BUDGETS.get(over, 1_000_000) if over else 1_000_000
-    budget = int(fixed.pop("budget", cfg.get("budget", default_budget)))
-    ranges = {name: tuple(v) for name, v in (cfg.get("range") or {}).items()}
-    ranges.update({name: _range(v, name) for name, v in _assignments(args.range, "--range").items()})
-    grid = {name: list(v) for name, v in (cfg.get("grid") or {}).items()}
-    grid.update({name: v.split(",") for name, v in _assignments(args.grid, "--grid").items()})
-    groups = None
-    search = getattr(args, "search", None) or cfg.get("search")
-    only = tuple(n.strip() for n in (search.split(",") if isinstance(search, str) else search)) if search else None
-    if over is not None:  # a sweep: one gridded parameter, every other one at its default
-        raw = args.values or ",".join(map(str, SWEEP_VALUES[over]))
-        grid, groups = {over: raw.split(",")}, ()
-    space = search_space(method, task, fixed=fixed, ranges=ranges, grid=grid, groups=groups, only=only)
-    seeds_value = args.seeds if args.seeds is not None else cfg.get("seeds", 3)
-    base = args.seed_base if args.seed_base is not None else int(cfg.get("seed_base", 0))
-    seeds = tuple(seeds_value) if isinstance(seeds_value, list) else tuple(range(base, base + int(seeds_value)))
-    expert = dict(cfg.get("expert") or {})
-    for key in ("seed", "budget"):
-        if f"expert.{key}" in fixed:
-            expert[key] = fixed.pop(f"expert.{key}")
-    return StudySpec(
-        task=task.env_id,
-        method=method,
-        space=space,
-        seeds=seeds,
-        budget=budget,
-        sampler="grid" if over is not None else args.sampler or cfg.get("sampler", "tpe"),
-        sampler_options=dict(cfg.get("sampler_options") or {}),
-        pruner=args.pruner or cfg.get("pruner", "none"),
-        pruner_options=dict(cfg.get("pruner_options") or {}),
-        target=target,
-        r_max=r_max,
-        expert=ExpertConfig(**expert),
-        purpose="sweep" if over is not None else "tune",
-        default_trial=not getattr(args, "no_default_trial", False) and bool(cfg.get("default_trial", True)),
-    )
-
-
-#: The sweeps of the paper's Fig. 3: parameter -> method, default grid, default budget.
-SWEEP_METHODS = {"n_rol": ACP, "n_exp": AP}
-SWEEP_VALUES = {"n_rol": (0, 250, 500, 1000, 2000, 5000), "n_exp": (100, 200, 500, 1000, 2000, 5000, 10000)}
-#: n_exp sweeps measure the return after BC (the evaluation at step 0): one PPO update suffices.
-SWEEP_BUDGETS = {"n_exp": 1}
+    """A validated :class:`StudySpec` from ``study create/run/sweep`` flags and an optional config file."""
+    values = args.values.split(",") if getattr(args, "values", None) else None
+    return study_spec(_settings(args), over=getattr(args, "over", None), values=values)
 
 
 def _default_name(args: argparse.Namespace) -> str:
-    if args.study:
-        return str(args.study)
-    cfg = _config_file(getattr(args, "config", None))
-    if cfg.get("study"):
-        return str(cfg["study"])
-    task = args.task or cfg.get("task")
-    if getattr(args, "over", None):
-        return f"{task}-sweep-{args.over}"
-    method = args.method or cfg.get("method") or ACP
-    return f"{task}-{method}"
+    return study_name(_settings(args), over=getattr(args, "over", None))
 
 
 def _storage(args: argparse.Namespace) -> str | None:
-    cfg = _config_file(getattr(args, "config", None))
-    return args.storage or cfg.get("storage")
+    storage = _settings(args).get("storage") if hasattr(args, "task") else args.storage
+    return None if storage is None else str(storage)
 
 
 def _options(args: argparse.Namespace) -> StorageOptions:
@@ -370,7 +289,7 @@ def register(sub: Any) -> None:
 
     sweep = ssub.add_parser("sweep", help="a grid study over n_rol (Fig. 3b) or n_exp (Fig. 3a), run by N workers")
     _add_spec_arguments(sweep, required=False)
-    sweep.add_argument("--over", required=True, choices=tuple(SWEEP_METHODS),
+    sweep.add_argument("--over", required=True, choices=tuple(SWEEPS),
                        help="the swept parameter (n_rol: ACP, n_tot over n_rol; n_exp: AP, return after BC)")
     sweep.add_argument("--values", help="comma-separated grid (default: n_rol 0,250,500,1000,2000,5000; "
                        "n_exp 100,...,10000)")
