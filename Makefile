@@ -47,7 +47,7 @@ main: install
 # processes on SQLite and PostgreSQL, the console script, ACP end to end on Hopper). PostgreSQL tests
 # run when ACPSTUDY_TEST_POSTGRES_URL is set (.ci/run sets it). `make test-all`: the slow tier too.
 test: install system-deps
-	$(BIN)/python -m pytest -q -ra -m "not slow or integration"
+	$(BIN)/python -m pytest -q -ra --durations=25 -m "not slow or integration"
 
 test-all: install system-deps
 	$(BIN)/python -m pytest -q -ra

@@ -138,6 +138,7 @@ def test_the_console_script_runs_in_a_real_process(cache_dir: Path) -> None:
     assert proc.returncode == 2 and proc.stderr.startswith("acpstudy: error: unknown task 'Nope-v0'")
 
 
+@pytest.mark.slow  # a real run in a subprocess (about 6 s here)
 def test_a_run_without_a_terminal_prints_progress_lines(cache_dir: Path) -> None:
     """No terminal (a log file, CI): the progress bars are off; a line per evaluation instead of
     nothing until the end."""

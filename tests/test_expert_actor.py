@@ -17,6 +17,7 @@ from acpstudy.experts.snapshots import MemorySnapshot
 
 # one case per extraction path: SAC shares TQC's actor on both backends (latent_pi + mu, tanh)
 CASES = [("sb3", "ppo"), ("sb3", "td3"), ("sb3", "tqc"), ("sbx", "td3"), ("sbx", "tqc")]
+_SBX_SLOW = [pytest.param(*c, marks=pytest.mark.slow) if c[0] == "sbx" else c for c in CASES]
 
 
 def _model(backend: str, algo: str, env: gym.Env | DummyVecEnv, policy: str = "MlpPolicy", **kwargs: object):
@@ -25,7 +26,7 @@ def _model(backend: str, algo: str, env: gym.Env | DummyVecEnv, policy: str = "M
     return cls(policy, env, seed=0, device="cpu", policy_kwargs={"net_arch": [16, 8]}, **extra, **kwargs)
 
 
-@pytest.mark.parametrize(("backend", "algo"), CASES)
+@pytest.mark.parametrize(("backend", "algo"), _SBX_SLOW)  # SBX: JAX compiles first (8-15 s here)
 def test_the_actor_is_the_models_deterministic_policy(backend: str, algo: str, tmp_path: Path) -> None:
     # a box that is not [-1, 1]: the rescale of squashed actions is part of what is checked
     env = gym.make("Pendulum-v1")
@@ -39,7 +40,7 @@ def test_the_actor_is_the_models_deterministic_policy(backend: str, algo: str, t
     np.testing.assert_array_equal(ActorNet.load(tmp_path / "policy.npz")(obs), actor(obs))
 
 
-@pytest.mark.parametrize("backend", ["sb3", "sbx"])
+@pytest.mark.parametrize("backend", ["sb3", pytest.param("sbx", marks=pytest.mark.slow)])
 def test_a_her_actor_of_dict_observations_under_vecnormalize(backend: str) -> None:
     from stable_baselines3 import HerReplayBuffer
 
@@ -66,7 +67,8 @@ def test_a_ppo_actor_under_vecnormalize_acts_on_raw_observations() -> None:
     np.testing.assert_allclose(actor_from_model(model, venv)(raw), want, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize(("backend", "algo"), [("sbx", "tqc"), ("sb3", "tqc"), ("sb3", "ppo")])
+@pytest.mark.parametrize(("backend", "algo"), [pytest.param("sbx", "tqc", marks=pytest.mark.slow), ("sb3", "tqc"),
+                                              ("sb3", "ppo")])
 def test_a_memory_snapshot_steps_back_exactly(backend: str, algo: str) -> None:
     model = _model(backend, algo, gym.make("Pendulum-v1"))
     model.learn(128)
@@ -92,6 +94,7 @@ def test_damaged_actor_files_are_one_line_errors(tmp_path: Path) -> None:
         ActorNet.load(tmp_path / "foreign.npz")
 
 
+@pytest.mark.slow  # JAX (9 s here)
 def test_an_sbx_model_file_is_an_expert_for_demonstrations(tmp_path: Path) -> None:
     from acpstudy.demonstrations import collect_demonstrations
     from acpstudy.experts import load_expert

@@ -48,6 +48,7 @@ def test_the_window_is_normalised_between_a_trivial_return_and_the_target() -> N
         expert_window(ip, 0.65, 0.5)
 
 
+@pytest.mark.slow  # a real expert training (about 27 s here)
 def test_an_expert_that_jumps_past_the_window_is_stepped_back(tmp_path: Path) -> None:
     # InvertedPendulum's PPO jumps from below the window (626-719) to 1000 between two updates, so
     # the search must step back to a snapshot below and evaluate more densely (the shipped
@@ -81,6 +82,7 @@ def _train_script(snapshots: Path, cache: Path) -> str:
     """)
 
 
+@pytest.mark.slow  # a real expert training, killed and resumed (about 26 s here)
 def test_a_killed_training_resumes_from_its_snapshot(tmp_path: Path) -> None:
     snapshots = tmp_path / "snap"
     proc = subprocess.Popen([sys.executable, "-c", _train_script(snapshots, tmp_path)],

@@ -72,6 +72,7 @@ def test_our_demonstrations_round_trip_through_minari(minari_path: Path, ip_demo
         export_minari(demos, "acpstudy/ip-ours-v0", ip_task)
 
 
+@pytest.mark.slow  # a study run on a Minari dataset (about 7 s here)
 def test_demos_export_and_a_study_driven_by_a_minari_dataset(minari_path: Path, tmp_path: Path, ip_demos: Trajectories,
                                                             capsys: pytest.CaptureFixture[str]) -> None:
     src = tmp_path / "d.npz"

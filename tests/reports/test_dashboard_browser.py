@@ -22,8 +22,11 @@ from acpstudy.cli import main
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 DRIVER = shutil.which("chromedriver")
-pytestmark = pytest.mark.skipif(CHROMIUM is None or DRIVER is None,
-                                reason="no headless browser: apt-get install chromium chromium-driver")
+pytestmark = [
+    pytest.mark.skipif(CHROMIUM is None or DRIVER is None,
+                       reason="no headless browser: apt-get install chromium chromium-driver"),
+    pytest.mark.slow,  # the four real studies of conftest.py (about 3 minutes here) and a browser
+]
 
 
 def _free_port() -> int:

@@ -344,6 +344,7 @@ def test_status_and_collect_read_only_the_best_trial_in_full(tmp_path: Path, qui
 # -- the artifact folder, from any working directory (issue 13) ------------------------------------
 
 
+@pytest.mark.slow  # worker processes in other folders (about 13 s here)
 def test_the_artifact_folder_is_found_from_any_working_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                                  quick_spec, cache_dir: Path) -> None:
     import socket
