@@ -44,6 +44,8 @@ class PipelineResult:
     #: ACP: rollout steps kept as critic targets and left out (t >= T; tail too short after a cut)
     critic_targets: dict[str, int] | None = None
     early_updates: tuple[UpdateStats, ...] = ()  #: per-update PPO statistics of the first updates
+    #: BC's weights came from the cache (``acpstudy.bc_cache``): the same as a fit, not refitted
+    bc_cache_hit: bool = False
 
     @property
     def critic_heldout_ev(self) -> float | None:
