@@ -12,8 +12,8 @@ exports the same table), and ``(nan, nan)`` where a resample cannot vary (fewer 
 
 from __future__ import annotations
 
+import functools
 import math
-import warnings
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -47,16 +47,27 @@ def reduction(acp: Sequence[float] | np.ndarray, other: Sequence[float] | np.nda
 def _interval(arrays: list[np.ndarray], func: Callable[..., float], seed: int) -> tuple[float, float]:
     """Percentile interval of ``func`` over a stratified bootstrap that resamples each array's
     runs (its rows) independently."""
-    from rliable import library as rly
-
     if not arrays or any(len(a) < 2 for a in arrays):
         return _NAN
-    with warnings.catch_warnings():  # arch's notice that it will prefer numpy Generators
-        warnings.simplefilter("ignore", FutureWarning)
-        boot = rly.StratifiedIndependentBootstrap(*arrays, random_state=np.random.RandomState(seed))
-        ci = boot.conf_int(lambda *xs: np.array([func(*xs)]), reps=BOOTSTRAP_SAMPLES, size=0.95,
-                           method="percentile")
+    boot = _seeded_bootstrap()(*arrays, seed=seed)
+    ci = boot.conf_int(lambda *xs: np.array([func(*xs)]), reps=BOOTSTRAP_SAMPLES, size=0.95, method="percentile")
     return (float(ci[0, 0]), float(ci[1, 0]))
+
+
+@functools.cache
+def _seeded_bootstrap() -> type:
+    """rliable's stratified independent bootstrap, drawing its resamples from its own generator:
+    rliable 1.2 draws them from numpy's global state whatever ``random_state`` says, so equal
+    seeds gave different intervals, and seeding numpy globally would reseed the caller."""
+    from rliable import library as rly
+
+    class SeededStratifiedBootstrap(rly.StratifiedIndependentBootstrap):  # type: ignore[misc]
+        def _get_indices(self, num_runs: int, array_shape: tuple[int, ...],
+                         strata_indices: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+            indices = self.generator.choice(num_runs, array_shape, replace=True)  # arch's, from ``seed``
+            return (indices, *strata_indices)
+
+    return SeededStratifiedBootstrap
 
 
 def mean_interval(values: Sequence[float], *, seed: int = 0) -> tuple[float, float]:

@@ -39,3 +39,10 @@ def test_the_average_over_tasks_resamples_seeds_within_tasks_not_tasks() -> None
     assert 50.0 < lo < (76.0 + 100.0) / 2 < hi < 100.0
     same = [([1000.0, 1000.0], [2000.0, 2000.0])] * 2
     assert stats.reductions_interval(same, stats.iqm) == pytest.approx((50.0, 50.0))
+
+
+def test_every_interval_is_the_same_on_every_call() -> None:
+    """A fixed seed must fix the resamples: arch ignored rliable's random_state on a second call."""
+    tasks = [([1000.0, 1200.0, 1400.0], [5000.0, 4000.0, 6000.0]), ([500.0, 600.0, 700.0], [900.0, 800.0, 1000.0])]
+    first = [stats.reduction_interval(*tasks[0]), stats.reductions_interval(tasks, stats.iqm)]
+    assert [stats.reduction_interval(*tasks[0]), stats.reductions_interval(tasks, stats.iqm)] == first
