@@ -33,6 +33,7 @@ from .bc_cache import cached_behavioural_cloning
 from .config import BCConfig, CriticConfig, EvalConfig, GuardConfig, PPOConfig, check_fraction, check_positive_int
 from .data import Trajectories, extended_step_limit
 from .demonstrations import collect_demonstrations
+from .discrete import action_dim
 from .envs import make_vec_env
 from .errors import ConfigError, DataError, TaskError
 from .evaluation import VectorEvaluator
@@ -83,7 +84,7 @@ class PipelineConfig:
     pirl_window: int = 3  #: PIRL: moving average of this many value losses
     pirl_patience: int = 3  #: PIRL: consecutive updates the criterion must hold
     ppo: PPOConfig | None = None  #: None: the task's (the zoo's)
-    #: fine-tuning guards (None: GuardConfig()'s measured defaults for AP, PIRL and ACP; none for NP)
+    #: fine-tuning guards (None: the task's measured ones, TaskSpec.guard, for AP, PIRL and ACP; none for NP)
     guard: GuardConfig | None = None
     bc: BCConfig = field(default_factory=BCConfig)
     critic: CriticConfig = field(default_factory=CriticConfig)
@@ -134,11 +135,11 @@ class PipelineConfig:
 
     @property
     def guard_config(self) -> GuardConfig:
-        """The guards in effect: the given ones, else the measured defaults for the pretrained
+        """The guards in effect: the given ones, else the task's measured guards for the pretrained
         methods and none for NP (PPO from scratch keeps the zoo's settings exactly)."""
         if self.guard is not None:
             return self.guard
-        return GuardConfig() if self.method.pretrained else GuardConfig.off()
+        return self.task.guard if self.method.pretrained else GuardConfig.off()
 
     @property
     def uses_extended_step_limit(self) -> bool:
@@ -230,7 +231,7 @@ def run_pipeline(
     assert task.target_return is not None  # checked by PipelineConfig
     raw_venv = make_vec_env(task.env_id, n_envs=ppo.n_envs, seed=seeds["finetune"])
     obs_dim = spaces.flatdim(raw_venv.observation_space)
-    act_dim = spaces.flatdim(raw_venv.action_space)
+    act_dim = action_dim(raw_venv.action_space)  # a Discrete action is one number (its index)
 
     demos: Trajectories | None = None
     expert_info: dict[str, Any] | None = None
