@@ -18,9 +18,11 @@ from typing import Any
 import gymnasium as gym
 import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.utils import ConstantSchedule
 from torch import nn
 
 from .config import ACTIVATIONS, PPOConfig
+from .seeding import torch_seeded
 
 __all__ = [
     "ResidualActorCriticPolicy",
@@ -67,10 +69,12 @@ class ResidualMlpExtractor(nn.Module):
         return self.forward_actor(features), self.forward_critic(features)
 
     def forward_actor(self, features: th.Tensor) -> th.Tensor:
-        return self.head(th.cat([self.backbone(features), features], dim=-1))
+        latent: th.Tensor = self.head(th.cat([self.backbone(features), features], dim=-1))
+        return latent
 
     def forward_critic(self, features: th.Tensor) -> th.Tensor:
-        return self.value_net(features)
+        latent: th.Tensor = self.value_net(features)
+        return latent
 
 
 class ResidualActorCriticPolicy(ActorCriticPolicy):
@@ -123,14 +127,15 @@ def policy_spec(
 def build_policy(
     policy_class: type[ActorCriticPolicy],
     policy_kwargs: dict[str, Any],
-    observation_space: gym.Space,
-    action_space: gym.Space,
+    observation_space: gym.Space[Any],
+    action_space: gym.Space[Any],
     *,
     seed: int,
 ) -> ActorCriticPolicy:
     """A fresh policy on the CPU with weights drawn from ``seed``."""
-    th.manual_seed(seed)
-    return policy_class(observation_space, action_space, lambda _: 0.0, **policy_kwargs).to("cpu")
+    with torch_seeded(seed):  # SB3 draws the initial weights from torch's global generator
+        # the learning-rate schedule is PPO's to set; building the policy needs one
+        return policy_class(observation_space, action_space, ConstantSchedule(0.0), **policy_kwargs).to("cpu")
 
 
 def actor_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:

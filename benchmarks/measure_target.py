@@ -119,7 +119,8 @@ def main() -> None:
     state = None
     if (snap / "state.json").exists():
         state = json.loads((snap / "state.json").read_text())
-        if (state["task"], state["steps"], state["every"], state["seed"]) != (task.env_id, args.steps, args.every, args.seed):
+        stored = (state["task"], state["steps"], state["every"], state["seed"])
+        if stored != (task.env_id, args.steps, args.every, args.seed):
             raise SystemExit(f"{snap} holds another measurement ({state['task']}, {state['steps']} steps, every "
                              f"{state['every']}, seed {state['seed']}); move it away or give its arguments")
         if vn is not None:

@@ -30,6 +30,8 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from ..errors import ConfigError
+from ..methods import METHODS
+from ..records import SeedCurve, SeedResult, SeedSummary
 from ..storage import StorageOptions, open_storage, redact
 from ..storage.queries import best_trial
 from ..study.names import EXPERT_ATTR, SPEC_ATTR
@@ -40,9 +42,6 @@ if TYPE_CHECKING:
 __all__ = ["Collection", "MethodResult", "StudyInfo", "SweepResult", "collect", "reevaluate"]
 
 REEVAL_SEEDS = (1000, 1001, 1002)
-TABLE_METHODS = ("np", "ap", "pirl", "acp")
-ABLATION_METHODS = ("acp", "acp-no-ext", "acp-no-res")
-SEED_KEYS = ("n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached")
 
 
 @dataclass(frozen=True)
@@ -71,34 +70,19 @@ class StudyInfo:
 
 
 @dataclass(frozen=True)
-class MethodResult:
+class MethodResult(SeedSummary):
     """One method on one task: the per-seed records of its (re-evaluated) best trial."""
 
     task: str
     method: str
     study: str  #: the tuning study
     trial: int  #: the best trial's number in it
-    per_seed: tuple[dict[str, Any], ...]
-    curves: tuple[dict[str, Any], ...]
+    per_seed: tuple[SeedResult, ...]
+    curves: tuple[SeedCurve, ...]
     reevaluated: bool  #: False: the search trial itself (no re-evaluation stored or run)
     source: str  #: the study the per-seed records come from (tuning or re-evaluation)
     params: dict[str, Any] = field(default_factory=dict)
     target: float | None = None  #: G_tar of the study
-
-    @property
-    def seeds(self) -> int:
-        return len(self.per_seed)
-
-    @property
-    def reached(self) -> bool:
-        return bool(self.per_seed) and all(s["reached"] for s in self.per_seed)
-
-    def values(self, key: str) -> list[float]:
-        return [float(s[key]) for s in self.per_seed]
-
-    def mean(self, key: str) -> float:
-        v = self.values(key)
-        return sum(v) / len(v) if v else math.nan
 
 
 @dataclass(frozen=True)
@@ -126,30 +110,25 @@ class Collection:
         return sorted({task for task, _ in self.results})
 
 
-def _valid_seed_record(s: Any) -> bool:
-    if not isinstance(s, dict) or any(k not in s for k in SEED_KEYS):
-        return False
-    return all(isinstance(s[k], (int, float)) and not isinstance(s[k], bool) for k in SEED_KEYS[:-1])
-
-
-def _per_seed(trial: FrozenTrial, where: str, problems: list[str]) -> tuple[dict[str, Any], ...] | None:
+def _per_seed(trial: FrozenTrial, where: str, problems: list[str]) -> tuple[SeedResult, ...] | None:
     raw = trial.user_attrs.get("per_seed")
-    if not isinstance(raw, list) or not raw or not all(_valid_seed_record(s) for s in raw):
+    try:
+        if not isinstance(raw, list) or not raw:
+            raise TypeError("not a non-empty list")
+        return tuple(SeedResult.from_dict(s) for s in raw)
+    except (KeyError, TypeError, ValueError):
         problems.append(f"{where}: trial {trial.number} has no readable per_seed attribute; skipped")
         return None
-    return tuple(raw)
 
 
-def _curves(trial: FrozenTrial, where: str, problems: list[str]) -> tuple[dict[str, Any], ...]:
+def _curves(trial: FrozenTrial, where: str, problems: list[str]) -> tuple[SeedCurve, ...]:
     raw = trial.user_attrs.get("curves", [])
     ok = []
     for c in raw if isinstance(raw, list) else []:
         try:
-            steps, mean, std = (list(map(float, c[k])) for k in ("steps", "mean", "std"))
+            ok.append(SeedCurve.from_dict(c))
         except (TypeError, KeyError, ValueError):
             continue
-        if steps and len(steps) == len(mean) == len(std):
-            ok.append({"seed": c.get("seed"), "steps": steps, "mean": mean, "std": std})
     if len(ok) != (len(raw) if isinstance(raw, list) else 1):
         problems.append(f"{where}: trial {trial.number} has a corrupted curves attribute; its learning curves "
                         "are left out of the figures")
@@ -259,10 +238,12 @@ def _sweep(study: optuna.Study, spec: StudyInfo, problems: list[str]) -> SweepRe
         if per_seed is None:
             continue
         curves = _curves(t, f"study {study.study_name}", problems)
-        for record, curve in zip(per_seed, curves or [None] * len(per_seed)):
-            start = curve["mean"][0] if curve and curve["steps"] and curve["steps"][0] == 0 else None
+        # sweeps.json echoes the records as stored (older ones lack later keys), checked above
+        stored = t.user_attrs["per_seed"]
+        for record, raw, curve in zip(per_seed, stored, curves or [None] * len(per_seed)):
+            start = curve.mean[0] if curve is not None and curve.steps[0] == 0 else None
             points.setdefault(float(params[param]), []).append(
-                {**record, "initial_return": start if start is not None else record.get("pretrained_return")})
+                {**raw, "initial_return": start if start is not None else record.pretrained_return})
     if not points:
         problems.append(f"study {study.study_name}: no COMPLETE sweep trial yet")
         return None
@@ -287,14 +268,15 @@ def reeval_spec(spec: StudySpec, best: FrozenTrial, seeds: Iterable[int]) -> Stu
 
 
 def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SEEDS,
-                       methods: Iterable[str] = (*TABLE_METHODS, *ABLATION_METHODS[1:]),
+                       methods: Iterable[str] = tuple(METHODS),
                        tasks: Iterable[str] | None = None) -> list[str]:
     """Create (or find) the re-evaluation study of each tuning study's best trial (of ``tasks``
     only, if given).
 
     Returns the names of those that still lack a finished trial.
     """
-    from ..study.service import create_study, study_artifact_location
+    from ..study.artifacts import study_artifact_location
+    from ..study.service import create_study
     from ..study.spec import StudySpec
 
     storage = open_storage(storage_url, heartbeat=False, create=False)
@@ -342,7 +324,7 @@ def reevaluate(storage_url: str | None, *, seeds: Iterable[int] = REEVAL_SEEDS, 
     Each pending re-evaluation runs as one ``acpstudy worker`` process (torch on one thread).
     Returns the problems (worker failures) as lines.
     """
-    from ..study.service import worker_command
+    from ..study.spawn import worker_command
 
     pending = plan_reevaluations(storage_url, seeds, tasks=tasks,
                                  **({} if methods is None else {"methods": methods}))

@@ -23,8 +23,9 @@ from ..errors import DataError
 from ..provenance import collect_provenance
 from ..storage import open_storage
 from . import figures as F
+from .ablations import ablation_csv, ablation_markdown, ablation_table
 from .collect import REEVAL_SEEDS, Collection, collect, reevaluate
-from .table import Table, ablation_csv, ablation_markdown, ablation_table, table_one, to_csv, to_latex, to_markdown
+from .table import Table, table_one, to_csv, to_latex, to_markdown
 
 __all__ = ["FORMATS", "ExportReport", "export"]
 
@@ -128,7 +129,7 @@ def _provenance(report: ExportReport, storage_url: str | None) -> dict[str, Any]
         "created": collect_provenance().to_dict(),
         "sources": [
             {"task": r.task, "method": r.method, "study": r.study, "best_trial": r.trial, "numbers_from": r.source,
-             "reevaluated": r.reevaluated, "seeds": [s.get("seed") for s in r.per_seed], "params": r.params}
+             "reevaluated": r.reevaluated, "seeds": [s.seed for s in r.per_seed], "params": r.params}
             for r in report.collection.results.values()
         ],
         "sweeps": [s.study for s in report.collection.sweeps],

@@ -13,7 +13,7 @@ import pytest
 from acpstudy.cli import main
 from acpstudy.errors import ConfigError
 from acpstudy.study import SPEC_ATTR, StudySpec, create_study, run_worker, study_status
-from acpstudy.study.service import EXPERT_ATTR
+from acpstudy.study.names import EXPERT_ATTR
 
 
 def test_a_study_describes_itself_and_resumes(tmp_path: Path, quick_spec, cache_dir: Path, ip_expert) -> None:
@@ -35,14 +35,24 @@ def test_a_study_describes_itself_and_resumes(tmp_path: Path, quick_spec, cache_
 def test_another_task_method_or_direction_is_refused(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
     url = f"sqlite:///{tmp_path / 's.db'}"
     create_study("s", quick_spec(), storage_url=url, cache_dir=cache_dir)
-    before = (tmp_path / "s.db").read_bytes()
+    before = _contents(url)
     with pytest.raises(ConfigError, match="exists for task InvertedPendulum-v5, method ap"):
         create_study("s", quick_spec(method="np"), storage_url=url, cache_dir=cache_dir)
+    assert _contents(url) == before  # the refused create wrote nothing
     optuna.create_study(study_name="max", storage=url, direction="maximize")
     with pytest.raises(ConfigError, match="exists with direction maximize, not minimize"):
         create_study("max", quick_spec(), storage_url=url, cache_dir=cache_dir)
     assert StudySpec.from_dict(optuna.load_study(study_name="s", storage=url).user_attrs[SPEC_ATTR]).method == "ap"
-    del before
+
+
+def _contents(url: str) -> list[tuple[str, dict[str, object], list[tuple[int, str, dict[str, object]]]]]:
+    """What a storage holds, study by study (the SQLite file's bytes say nothing in WAL mode: a
+    write may sit in the -wal file)."""
+    out = []
+    for s in optuna.get_all_study_summaries(url):
+        trials = optuna.load_study(study_name=s.study_name, storage=url).get_trials(deepcopy=False)
+        out.append((s.study_name, dict(s.user_attrs), [(t.number, t.state.name, dict(t.user_attrs)) for t in trials]))
+    return out
 
 
 def _cli_error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
@@ -139,7 +149,8 @@ def test_workers_read_the_study_demonstrations_from_their_own_artifact_store(
 def test_the_first_trial_runs_the_default_configuration(tmp_path: Path, method: str, env_id: str) -> None:
     """A new study's trial 0 is the pipeline's default (the zoo's PPO hyperparameters, Table I's
     n_exp, the task's τ): every reparametrised dimension maps back to its true default value."""
-    from acpstudy.objectives import METHOD_VARIANTS, Objective, search_space
+    from acpstudy.methods import get_method
+    from acpstudy.objectives import Objective, search_space
     from acpstudy.objectives.objective import resolve_tau
     from acpstudy.params import make_config
     from acpstudy.tasks import get_task
@@ -154,8 +165,8 @@ def test_the_first_trial_runs_the_default_configuration(tmp_path: Path, method: 
         task=task, method=method, seeds=(0,), budget=spec.budget, space=spec.space, cache_dir=tmp_path
     )
     params = resolve_tau(spec.space.sample(trial), task, spec.space)
-    base, switches = METHOD_VARIANTS[method]
-    default = make_config(task, base, params={"budget": spec.budget, **switches}).to_dict()
+    variant = get_method(method)
+    default = make_config(task, variant.method, params={"budget": spec.budget, **variant.switches}).to_dict()
     ran = objective.config_for(params, seed=0).to_dict()
     assert _close(ran, default)
     # the second trial is the sampler's
@@ -333,6 +344,7 @@ def test_status_and_collect_read_only_the_best_trial_in_full(tmp_path: Path, qui
 # -- the artifact folder, from any working directory (issue 13) ------------------------------------
 
 
+@pytest.mark.slow  # worker processes in other folders (about 13 s here)
 def test_the_artifact_folder_is_found_from_any_working_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                                  quick_spec, cache_dir: Path) -> None:
     import socket
