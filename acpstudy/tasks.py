@@ -122,7 +122,7 @@ _OBS_MIN_STD = {"InvertedDoublePendulum": 0.1}
 # fine-tuning steps). Only one guard is used: the actor at 0.03x the critic's learning rate.
 # InvertedDoublePendulum: with no guard ACP reaches G_tar on 1 of 3 seeds within 20-30k steps (one
 # Adam step takes a 8,746 policy to ~3,000; target_kl, unnormalised advantages or a fixed log-std
-# change nothing, freezing the actor for 5 updates only delays the fall), with it on 3 of 3; AP
+# change nothing, freezing the actor for 5 updates only delays the fall on seed 1), with it on 3 of 3; AP
 # with no guard ends near 300 on every seed (one touches G_tar at 256 steps first), with it
 # reaches on 3 of 3. Hopper: AP with no guard falls to 0.40 of its
 # step-0 return (mean curve), with it holds 0.98; ACP holds either way. Elsewhere the guard costs
