@@ -47,7 +47,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     task = get_task(args.task, target_return=args.target, r_max=args.r_max)
     if task.target_note and args.target is None:
-        log.warning("%s: %s", task.env_id, task.target_note)
+        log.warning("%s: %s", task.env_id, cli_message(task.target_note))
     config = make_config(task, get_method(args.method).method, seed=args.seed, params=pipeline_params(args))
     expert = load_expert(args.expert, task) if args.expert else None
     demos = load_demonstrations(args.demos, task) if args.demos else None

@@ -133,6 +133,9 @@ def pipeline_params(args: argparse.Namespace) -> dict[str, Any]:
 #: Library errors name what to change as the Python API spells it (``update=True``); the CLI's
 #: one-line error says it with the flag that sets it.
 FLAGS = {
+    "target_return=VALUE": "--target VALUE",
+    "target_return must": "--target must",
+    "r_max must": "--r-max must",
     "r_max=VALUE": "--r-max VALUE",
     "extended_step_limit=False": "--no-extended-step-limit",
     "update=True": "--update",

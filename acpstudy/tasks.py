@@ -132,7 +132,7 @@ _OBS_MIN_STD = {"InvertedDoublePendulum": 0.1}
 _GUARDS = {name: GuardConfig(actor_lr_scale=0.03) for name in ("InvertedDoublePendulum", "Hopper")}
 
 _TARGET_NOTES = {
-    "HumanoidStandup": "no zoo score and no Gymnasium threshold; pass --target",
+    "HumanoidStandup": "no zoo score and no Gymnasium threshold; give target_return=VALUE",
 }
 
 
@@ -345,9 +345,9 @@ def get_task(env_id: str, *, target_return: float | None = None, r_max: float | 
     for a task outside the registry without ``target_return``.
     """
     if target_return is not None and not math.isfinite(target_return):
-        raise TaskError(f"--target must be a finite number, got {target_return!r}")
+        raise TaskError(f"target_return must be a finite number, got {target_return!r}")
     if r_max is not None and not (math.isfinite(r_max) and r_max > 0):
-        raise TaskError(f"--r-max must be a finite number > 0, got {r_max!r}")
+        raise TaskError(f"r_max must be a finite number > 0, got {r_max!r}")
     if env_id in registry():
         return registry()[env_id].with_overrides(target_return=target_return, r_max=r_max)
     from .envs import gym_registry
@@ -362,7 +362,7 @@ def get_task(env_id: str, *, target_return: float | None = None, r_max: float | 
     if spec.max_episode_steps is None:
         raise TaskError(f"task {env_id!r} has no time limit (max_episode_steps); acpstudy needs one")
     if target_return is None:
-        raise TaskError(f"task {env_id!r} is not in acpstudy's registry: give its target return with --target")
+        raise TaskError(f"task {env_id!r} is not in acpstudy's registry: give its target return (target_return=VALUE)")
     from .discrete import check_action_space, is_discrete
     from .envs import action_space_of, has_dict_observations
 

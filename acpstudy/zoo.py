@@ -158,6 +158,22 @@ def normalize_flags(value: Any) -> tuple[bool, bool]:
     raise ConfigError(f"zoo normalize={value!r} is neither a bool nor a dict")
 
 
+def check_reproducible(entry: ZooEntry) -> None:
+    """acpstudy reproduces no environment wrappers or frame stacking: such an entry is refused."""
+    if entry.values.get("env_wrapper") or entry.values.get("frame_stack"):
+        raise ExpertError(f"{entry.source} uses env wrappers, which acpstudy does not reproduce")
+
+
+def kwargs_value(value: Any) -> dict[str, Any]:
+    """A zoo ``*_kwargs`` entry (a Python-expression string, a mapping or nothing) as a dict."""
+    if isinstance(value, str):
+        parsed = parse_expression(value)
+        if not isinstance(parsed, dict):
+            raise ConfigError(f"zoo kwargs {value!r} is not a dict")
+        return parsed
+    return dict(value or {})
+
+
 def ppo_config(env_id: str, *, fallback: PPOConfig | None = None) -> PPOConfig:
     """The zoo's tuned PPO hyperparameters for ``env_id`` as a :class:`PPOConfig`.
 
@@ -166,17 +182,12 @@ def ppo_config(env_id: str, *, fallback: PPOConfig | None = None) -> PPOConfig:
     entry = zoo_entry("ppo", env_id)
     if entry is None:
         return fallback if fallback is not None else PPOConfig()
+    check_reproducible(entry)
     v = dict(entry.values)
-    if v.get("env_wrapper") or v.get("frame_stack"):
-        raise ExpertError(f"{entry.source} uses env wrappers, which acpstudy does not reproduce")
     lr, lr_kind = schedule_value("learning_rate", v.get("learning_rate", 3e-4))
     clip, clip_kind = schedule_value("clip_range", v.get("clip_range", 0.2))
     norm_obs, norm_reward = normalize_flags(v.get("normalize"))
-    pk = (
-        parse_expression(v["policy_kwargs"])
-        if isinstance(v.get("policy_kwargs"), str)
-        else dict(v.get("policy_kwargs") or {})
-    )
+    pk = kwargs_value(v.get("policy_kwargs"))
     net = pk.get("net_arch", {"pi": [64, 64], "vf": [64, 64]})
     if isinstance(net, list):
         net = {"pi": net, "vf": net}

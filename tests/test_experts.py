@@ -147,3 +147,14 @@ def test_concurrent_workers_build_an_expert_once(tmp_path: Path) -> None:
     keys = {line for out in outs for line in out.splitlines() if line.startswith("KEY")}
     assert len(keys) == 1, keys
     assert len(list((tmp_path / "experts" / "InvertedPendulum-v5").glob("ppo-*/policy.npz"))) == 1
+
+
+def test_every_shipped_expert_matches_its_recipe() -> None:
+    """A refactoring that renders a recipe differently (rl_zoo3's linear schedule for acpstudy's
+    own, once) changes the fingerprint, and the pipelines silently train a new expert instead of
+    the shipped one: every expert in the repository's bank must still match."""
+    from acpstudy.experts.bank import bank_entries
+
+    shipped = [e for e in bank_entries() if e.info is not None]
+    assert len(shipped) >= 9  # the paper's six and the three discrete experts
+    assert [e.task for e in shipped if not e.fingerprint_matches] == []

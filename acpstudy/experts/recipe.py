@@ -20,7 +20,7 @@ from gymnasium import spaces
 
 from ..errors import ExpertError
 from ..tasks import TaskSpec
-from ..zoo import OFF_POLICY, normalize_flags, parse_expression, schedule_value, zoo_entry
+from ..zoo import OFF_POLICY, check_reproducible, kwargs_value, normalize_flags, schedule_value, zoo_entry
 
 __all__ = ["ALGORITHMS", "BACKENDS", "Recipe", "algorithm_class", "default_backend", "recipe"]
 
@@ -139,6 +139,11 @@ def _jsonable(value: Any) -> Any:
         return [_jsonable(v) for v in value]
     if isinstance(value, (int, float, str, bool)) or value is None:
         return value
+    initial = getattr(value, "initial_value", None)
+    if isinstance(initial, float):
+        # rl_zoo3's linear schedule, rendered as acpstudy's own was before it replaced it: the
+        # schedule is the same, so the fingerprints of shipped experts (CartPole's lin_0.001) are
+        return f"_LinearSchedule(initial={initial!r})"
     return getattr(value, "__name__", None) or repr(value)
 
 
@@ -155,9 +160,8 @@ def recipe(task: TaskSpec, algo: str, *, backend: str | None = None, budget: int
     entry = zoo_entry(algo, task.env_id, fallback_default=True)
     if entry is None:  # pragma: no cover - every zoo file has a default entry
         raise ExpertError(f"the zoo has no {algo} hyperparameters for {task.env_id}")
-    v = dict(entry.values)
-    if v.pop("env_wrapper", None) or v.pop("frame_stack", None):
-        raise ExpertError(f"{entry.source} uses env wrappers, which acpstudy does not reproduce")
+    check_reproducible(entry)
+    v = {k: x for k, x in entry.values.items() if k not in ("env_wrapper", "frame_stack")}
     zoo_budget = int(float(v.pop("n_timesteps", 1e6)))
     policy = str(v.pop("policy", "MlpPolicy"))
     norm_obs, norm_reward = normalize_flags(v.pop("normalize", False))
@@ -175,7 +179,7 @@ def recipe(task: TaskSpec, algo: str, *, backend: str | None = None, budget: int
         kwargs["her"] = True
     for key in ("policy_kwargs", "replay_buffer_kwargs"):
         if key in v:
-            kwargs[key] = parse_expression(v.pop(key)) if isinstance(v[key], str) else dict(v.pop(key))
+            kwargs[key] = kwargs_value(v.pop(key))
     if "activation_fn" in kwargs.get("policy_kwargs", {}):
         from ..config import ACTIVATIONS
 
