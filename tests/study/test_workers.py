@@ -169,8 +169,11 @@ def test_a_stopped_study_run_exits_130_and_stops_its_workers(tmp_path: Path, qui
     create_study("run", quick_spec(budget=16384, method="np", target=1e9), storage_url=url, cache_dir=cache_dir)
     cmd = [sys.executable, "-m", "acpstudy", "study", "run", "--study", "run", "--storage", url, "--workers", "2",
            "--n-trials", "4", "--cache-dir", str(cache_dir)]
+    # As in a terminal's foreground job, SIGINT is not ignored: a test run started in the background
+    # by a non-interactive shell inherits SIGINT ignored (POSIX), and so would `study run`.
     parent = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                              env={**os.environ, "ACPSTUDY_TORCH_THREADS": "1"}, start_new_session=True)
+                              env={**os.environ, "ACPSTUDY_TORCH_THREADS": "1"}, start_new_session=True,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     _wait_running("run", url, 1, proc=parent)
     if stop == "ctrl-C":
         os.killpg(parent.pid, signal.SIGINT)  # a terminal's ctrl-C reaches the whole process group
