@@ -71,7 +71,7 @@ def load_minari(dataset_id: str, task: TaskSpec) -> Trajectories:
     if spaces.flatdim(got_obs) != spaces.flatdim(want_obs) or not same_keys:
         raise DataError(f"Minari dataset {dataset_id!r} has observations of {spaces.flatdim(got_obs)} numbers; "
                         f"{task.env_id} has {spaces.flatdim(want_obs)}")
-    if not isinstance(got_act, spaces.Box) or got_act.shape != want_act.shape:
+    if not _same_actions(got_act, want_act):
         raise DataError(f"Minari dataset {dataset_id!r} has actions {got_act}; {task.env_id} needs {want_act}")
     obs, act, rew, term, trunc, final = [], [], [], [], [], []
     for ep in dataset.iterate_episodes():
@@ -107,6 +107,22 @@ def load_minari(dataset_id: str, task: TaskSpec) -> Trajectories:
                              "algorithm": getattr(dataset.spec, "algorithm_name", None)}},
         final_observations=np.stack(final).astype(np.float32),
     )
+
+
+def _same_actions(got: spaces.Space[Any], want: spaces.Space[Any]) -> bool:
+    """Box actions of the task's shape, or Discrete ones of its size and start."""
+    if isinstance(want, spaces.Discrete):
+        return isinstance(got, spaces.Discrete) and (int(got.n), int(got.start)) == (int(want.n), int(want.start))
+    return isinstance(got, spaces.Box) and got.shape == want.shape
+
+
+def _minari_actions(actions: np.ndarray, space: spaces.Space[Any]) -> np.ndarray:
+    """Our actions ((n, act_dim) float32; a Discrete action as its index in one column) as the
+    action space stores them: integers of shape (n,) for Discrete."""
+    if isinstance(space, spaces.Discrete):
+        indices: np.ndarray = np.rint(actions.reshape(-1)).astype(np.int64)
+        return indices
+    return actions
 
 
 def _flat(observations: Any, space: spaces.Space[Any]) -> np.ndarray:
@@ -145,7 +161,8 @@ def export_minari(demos: Trajectories, dataset_id: str, task: TaskSpec, *, autho
     buffers = []
     for k, (s, e) in enumerate(zip(starts, ends)):
         o = np.concatenate([demos.observations[s : e + 1], demos.final_observations[k : k + 1]])
-        buffers.append(EpisodeBuffer(id=k, observations=o, actions=demos.actions[s : e + 1],
+        buffers.append(EpisodeBuffer(id=k, observations=o, actions=_minari_actions(demos.actions[s : e + 1],
+                                                                                   env.action_space),
                                      rewards=demos.rewards[s : e + 1], terminations=demos.terminated[s : e + 1],
                                      truncations=demos.truncated[s : e + 1], infos={}))
     try:

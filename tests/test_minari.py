@@ -92,3 +92,31 @@ def test_demos_export_and_a_study_driven_by_a_minari_dataset(minari_path: Path, 
     trial = study.best_trial
     assert trial.user_attrs["per_seed"][0]["n_exp"] == 100  # the task's n_exp of the dataset's 1,000 steps
     assert study.user_attrs["acpstudy.demonstrations"]["source"] == "minari:acpstudy/ip-cli-v0"
+
+
+def test_discrete_actions_through_minari(minari_path: Path, cache_dir: Path) -> None:
+    """CartPole: a dataset from Minari's own collector is read with the actions as indices; our
+    demonstrations round-trip with integer actions in the dataset; Acrobot's (3 actions) is refused."""
+    from acpstudy.demonstrations import collect_demonstrations
+    from acpstudy.experts import get_expert
+    from acpstudy.experts.record import ExpertConfig
+
+    task = get_task("CartPole-v1")
+    _collect_with_minari(task.env_id, "acpstudy/cartpole-left-right-v0", lambda o: int(o[2] > 0), episodes=2)
+    demos = load_minari("acpstudy/cartpole-left-right-v0", task)
+    assert demos.actions.shape == (len(demos), 1) and set(np.unique(demos.actions)) <= {0.0, 1.0}
+    np.testing.assert_array_equal(demos.actions[:, 0], (demos.observations[:, 2] > 0).astype(np.float32))
+
+    expert = get_expert(task, ExpertConfig(), cache_dir=cache_dir)  # the shipped CartPole expert
+    ours = collect_demonstrations(expert, task, 300, seed=0)
+    export_minari(ours, "acpstudy/cartpole-ours-v0", task)
+    import minari
+
+    stored = next(iter(minari.load_dataset("acpstudy/cartpole-ours-v0").iterate_episodes())).actions
+    assert np.issubdtype(np.asarray(stored).dtype, np.integer)
+    back = load_minari("acpstudy/cartpole-ours-v0", task)
+    np.testing.assert_array_equal(back.actions, ours.actions)
+
+    _collect_with_minari("Acrobot-v1", "acpstudy/acrobot-v0", lambda o: 0, episodes=1)
+    with pytest.raises(DataError, match="recorded on Acrobot-v1, not CartPole-v1"):
+        load_minari("acpstudy/acrobot-v0", task)
