@@ -127,7 +127,7 @@ def write_table(rows: list[dict[str, Any]], out: Path, command: str, goals: dict
         "n_fine | pretrained return | best return | final return | n_tot per seed |",
         "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
-    for task in TASKS:
+    for task in [*TASKS, *sorted({r["env_id"] for r in rows} - set(TASKS))]:  # the three, then any other
         for method in METHODS:
             rs = sorted((r for r in rows if r["env_id"] == task and r["method"] == method), key=lambda r: r["seed"])
             if not rs:
