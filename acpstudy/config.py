@@ -265,6 +265,11 @@ class GuardConfig:
             log_std_trainable=True,
         )
 
+    def changes(self) -> dict[str, Any]:
+        """The guards this one switches on: its fields that differ from :meth:`off`."""
+        off = dataclasses.asdict(GuardConfig.off())
+        return {k: v for k, v in dataclasses.asdict(self).items() if v != off[k]}
+
     def actor_lr_factor(self, update: int) -> float:
         """The actor's learning rate in update ``update`` (1, 2, ...) relative to the critic's."""
         warm = 1.0 if self.lr_warmup <= 1 else min(1.0, update / self.lr_warmup)

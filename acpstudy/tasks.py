@@ -275,7 +275,7 @@ class TaskSpec:
             "actions": "discrete" if self.discrete else "box",
             "ppo_source": self.ppo.source,
             "obs_min_std": self.obs_min_std,
-            "guard": {k: v for k, v in vars(self.guard).items() if v != getattr(GuardConfig(), k)},
+            "guard": self.guard.changes(),
         }
 
 

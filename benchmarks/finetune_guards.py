@@ -29,6 +29,7 @@ One process, torch on one thread (the pipelines set it).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import statistics
@@ -226,6 +227,7 @@ def _mean(xs: list[float]) -> float | None:
     return statistics.fmean(xs) if xs else None
 
 
+@functools.cache
 def _trivial(task: str) -> float | None:
     """R_0 of the task (the better of random and zero actions, benchmarks/results/trivial_returns.json)."""
     path = Path(__file__).parent / "results" / "trivial_returns.json"
