@@ -24,6 +24,7 @@ __all__ = [
     "number",
     "pipeline_params",
     "positive_int",
+    "positive_int_or_auto",
     "quiet_optuna",
     "setup_logging",
     "sigterm_as_interrupt",
@@ -47,6 +48,17 @@ def positive_int(text: str) -> int:
 
 def non_negative_int(text: str) -> int:
     return _integer(text, 0, ">= 0")
+
+
+def positive_int_or_auto(text: str) -> int | str:
+    """A step count, or ``auto``: chosen by the pipeline (:mod:`acpstudy.autosize`)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        float(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or auto, got {text!r}") from None
+    return _integer(text, 1, "a positive integer (or auto)")
 
 
 def number(text: str) -> float:
@@ -80,8 +92,9 @@ def add_pipeline_arguments(
                    help=f"{', '.join(methods)} (default: {method_default})")
     if with_seed:
         p.add_argument("--seed", type=non_negative_int, default=0, help="run seed (default: 0)")
-    p.add_argument("--n-exp", type=positive_int, help="expert demonstration steps (default: the task's, Table I)")
-    p.add_argument("--n-rol", type=positive_int, help="ACP rollout steps (default: 1000)")
+    p.add_argument("--n-exp", type=positive_int_or_auto,
+                   help="expert demonstration steps, or auto (default: the task's, Table I)")
+    p.add_argument("--n-rol", type=positive_int_or_auto, help="ACP rollout steps, or auto (default: 1000)")
     p.add_argument("--budget", type=positive_int, help="fine-tuning steps at most (default: 1e6)")
     p.add_argument("--target", type=number, help="target return G_tar (default: the task's)")
     p.add_argument("--r-max", type=number, help="reward bound for the extended step limit (default: the task's)")

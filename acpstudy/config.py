@@ -18,6 +18,7 @@ from .errors import ConfigError
 
 __all__ = [
     "ACTIVATIONS",
+    "AutoConfig",
     "BCConfig",
     "CriticConfig",
     "EvalConfig",
@@ -299,3 +300,48 @@ class EvalConfig:
         check_positive_int("eval.every", self.every)
         check_positive_int("eval.episodes", self.episodes)
         check_positive_int("eval.dense_until", self.dense_until, minimum=0)
+
+
+@dataclass(frozen=True)
+class AutoConfig:
+    """How ``n_exp = auto`` and ``n_rol = auto`` size the data (:mod:`acpstudy.autosize`).
+
+    Data comes in rounds whose sizes grow by ``growth`` from ``exp_start`` / ``rol_start`` up to
+    ``exp_max`` / ``rol_max`` steps; after each round the fit on the data before it and the fit
+    one round earlier are scored on the round's new steps. Collection stops once the newer fit
+    is not better by more than ``tolerance`` (relative) for ``patience`` rounds in a row.
+    """
+
+    tolerance: float = 0.1
+    patience: int = 1
+    growth: float = 2.0
+    exp_start: int = 100
+    exp_max: int = 50_000
+    rol_start: int = 250
+    rol_max: int = 50_000
+    #: n_rol = auto: no rollout at all when the BC policy already reaches G_tar (its step-0
+    #: evaluation, made before the rollouts instead of after; evaluation steps are not counted)
+    skip_if_reached: bool = True
+
+    def __post_init__(self) -> None:
+        check_fraction("auto.tolerance", self.tolerance, high=1.0, closed_low=True)
+        check_positive_int("auto.patience", self.patience)
+        if not (isinstance(self.growth, (int, float)) and math.isfinite(self.growth) and 1.0 < self.growth <= 10.0):
+            raise ConfigError(f"auto.growth must lie in (1, 10], got {self.growth!r}")
+        for kind in ("exp", "rol"):
+            start, cap = getattr(self, f"{kind}_start"), getattr(self, f"{kind}_max")
+            check_positive_int(f"auto.{kind}_start", start)
+            check_positive_int(f"auto.{kind}_max", cap)
+            if cap < start:
+                raise ConfigError(f"auto.{kind}_max must be at least auto.{kind}_start ({start}), got {cap}")
+        if not isinstance(self.skip_if_reached, bool):
+            raise ConfigError(f"auto.skip_if_reached must be true or false, got {self.skip_if_reached!r}")
+
+    def sizes(self, kind: str) -> list[int]:
+        """The round sizes of ``kind`` (``"exp"`` or ``"rol"``): start, start * growth, ... max."""
+        size, cap = getattr(self, f"{kind}_start"), getattr(self, f"{kind}_max")
+        out = [size]
+        while size < cap:
+            size = min(cap, max(size + 1, int(round(size * self.growth))))
+            out.append(size)
+        return out

@@ -8,6 +8,7 @@ or the step budget cutting the last episode).
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -323,6 +324,13 @@ class TrajectoryRecorder:
             self._next_t = 0
             if self._last_next is not None:
                 self._final.append(self._last_next)
+
+    def snapshot(self, *, env_id: str, source: str, metadata: dict[str, Any] | None = None) -> Trajectories:
+        """What :meth:`build` returns now, the running episode cut, while recording goes on."""
+        twin = copy.copy(self)
+        for name in ("_obs", "_act", "_rew", "_term", "_trunc", "_t", "_final"):
+            setattr(twin, name, list(getattr(self, name)))
+        return twin.build(env_id=env_id, source=source, metadata=metadata)
 
     def build(self, *, env_id: str, source: str, metadata: dict[str, Any] | None = None) -> Trajectories:
         self.cut()

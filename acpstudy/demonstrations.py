@@ -10,13 +10,10 @@ from __future__ import annotations
 
 import os
 
-import numpy as np
-from gymnasium import spaces
-
 from .config import check_positive_int
-from .data import Trajectories, TrajectoryRecorder
-from .envs import make_env
+from .data import Trajectories
 from .experts import Expert
+from .streams import DemonstrationStream, take
 from .tasks import TaskSpec
 
 __all__ = ["collect_demonstrations", "load_demonstrations"]
@@ -33,22 +30,4 @@ def load_demonstrations(source: str | os.PathLike[str], task: TaskSpec) -> Traje
 def collect_demonstrations(expert: Expert, task: TaskSpec, n_steps: int, *, seed: int) -> Trajectories:
     """Exactly ``n_steps`` steps of ``expert`` on ``task``, the environment seeded with ``seed``."""
     check_positive_int("n_exp", n_steps)
-    env = make_env(task.env_id, flatten=False)
-    obs_space = env.observation_space
-    rec = TrajectoryRecorder()
-    obs, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
-    while len(rec) < n_steps:
-        batch = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]
-        action = expert.act(batch)[0]
-        next_obs, reward, terminated, truncated, _ = env.step(action)
-        flat = spaces.flatten(obs_space, obs) if isinstance(obs_space, spaces.Dict) else obs
-        flat_next = spaces.flatten(obs_space, next_obs) if isinstance(obs_space, spaces.Dict) else next_obs
-        rec.add(np.asarray(flat), action, float(reward), terminated, truncated, next_obs=np.asarray(flat_next))
-        obs = env.reset()[0] if (terminated or truncated) else next_obs
-    env.close()
-    return rec.build(
-        env_id=task.env_id,
-        source=f"expert {expert.info.algo} ({expert.info.cache_key or expert.info.source})",
-        metadata={"expert": expert.info.to_dict(), "seed": seed},
-    )
+    return take(DemonstrationStream(expert, task, seed=seed), n_steps)

@@ -150,8 +150,14 @@ def wrap_vec_normalize(
         clip_reward=CLIP_REWARD,
         epsilon=EPSILON,
     )
-    if ppo.normalize_obs and obs_rms is not None:
-        vn.obs_rms = FrozenRunningMeanStd.of(obs_rms) if freeze_obs else obs_rms.copy()  # type: ignore[assignment]
+    set_observation_statistics(vn, obs_rms, freeze=freeze_obs)
     if ppo.normalize_reward and ret_rms is not None:
         vn.ret_rms = ret_rms.copy()
     return vn
+
+
+def set_observation_statistics(venv: VecEnv, obs_rms: RunningMeanStd | None, *, freeze: bool = False) -> None:
+    """Give a :func:`wrap_vec_normalize` env the observation statistics (frozen with ``freeze``);
+    nothing when it does not normalise observations or ``obs_rms`` is None."""
+    if isinstance(venv, VecNormalize) and venv.norm_obs and obs_rms is not None:
+        venv.obs_rms = FrozenRunningMeanStd.of(obs_rms) if freeze else obs_rms.copy()  # type: ignore[assignment]

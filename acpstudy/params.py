@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from .config import BCConfig, CriticConfig, EvalConfig, GuardConfig, PPOConfig
+from .config import AutoConfig, BCConfig, CriticConfig, EvalConfig, GuardConfig, PPOConfig
 from .errors import ConfigError
 from .experts import ExpertConfig
 from .methods import Method
@@ -33,6 +33,7 @@ class Parameter:
     kind: type  #: int, float, bool or str
     help: str
     optional: bool = False  #: accepts "none" (None: off, or the default)
+    auto: bool = False  #: accepts "auto" (chosen by the pipeline, acpstudy.autosize)
 
 
 def _fields(prefix: str, cls: type, skip: tuple[str, ...] = ()) -> dict[str, Parameter]:
@@ -57,8 +58,8 @@ def eval_type(annotation: str) -> type:
 
 
 _TOP = {
-    "n_exp": Parameter("n_exp", int, "expert demonstration steps"),
-    "n_rol": Parameter("n_rol", int, "ACP rollout steps"),
+    "n_exp": Parameter("n_exp", int, "expert demonstration steps, or auto", auto=True),
+    "n_rol": Parameter("n_rol", int, "ACP rollout steps, or auto", auto=True),
     "rollout_mode": Parameter("rollout_mode", str, "ACP rollouts: steps (stop at n_rol) or episodes (finish the last)"),
     "budget": Parameter("budget", int, "fine-tuning steps at most"),
     "tau": Parameter("tau", float, "extended step limit tolerance"),
@@ -81,6 +82,7 @@ PARAMETERS: dict[str, Parameter] = {
     **_fields("eval", EvalConfig),
     **_fields("guard", GuardConfig),
     **_fields("expert", ExpertConfig),
+    **_fields("auto", AutoConfig),
 }
 
 
@@ -89,6 +91,8 @@ def convert(param: Parameter, value: Any) -> Any:
         return None
     if param.optional and isinstance(value, str) and value.strip().lower() in ("none", "null", "off"):
         return None
+    if param.auto and isinstance(value, str) and value.strip().lower() == "auto":
+        return "auto"
     if param.kind is bool:
         if isinstance(value, bool):
             return value

@@ -29,23 +29,32 @@ from typing import Any
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecNormalize
 
+from .autosize import is_auto
 from .bc_cache import cached_behavioural_cloning
-from .config import BCConfig, CriticConfig, EvalConfig, GuardConfig, PPOConfig, check_fraction, check_positive_int
+from .config import (
+    AutoConfig,
+    BCConfig,
+    CriticConfig,
+    EvalConfig,
+    GuardConfig,
+    PPOConfig,
+    check_fraction,
+    check_positive_int,
+)
 from .data import Trajectories, extended_step_limit
-from .demonstrations import collect_demonstrations
 from .discrete import action_dim
 from .envs import make_vec_env
-from .errors import ConfigError, DataError, TaskError
+from .errors import ConfigError, TaskError
 from .evaluation import VectorEvaluator
 from .experts import Expert, ExpertConfig, get_expert
 from .finetune import FineTuneConfig, Reporter, fine_tune
 from .methods import Method
-from .normalization import Normalizer, observation_statistics, return_statistics, wrap_vec_normalize
+from .normalization import Normalizer, observation_statistics, set_observation_statistics, wrap_vec_normalize
 from .policies import build_policy, policy_spec
-from .pretraining import critic_targets, pretrain_critic, rollout_policy
 from .provenance import collect_provenance
 from .results import PipelineResult
 from .seeding import stage_seeds, torch_threads
+from .stages import CriticStage, check_demonstrations, critic_stage, demonstration_stage
 from .tasks import TaskSpec
 
 __all__ = ["ROLLOUT_MODES", "Method", "PipelineConfig", "PipelineResult", "default_cache_dir", "run_pipeline"]
@@ -69,8 +78,9 @@ class PipelineConfig:
     task: TaskSpec
     method: Method
     seed: int = 0
-    n_exp: int | None = None  #: expert demonstration steps (None: the task's, Table I)
-    n_rol: int = 1000  #: ACP rollout steps; 0: no critic pretraining
+    #: expert demonstration steps (None: the task's, Table I; "auto": chosen, acpstudy.autosize)
+    n_exp: int | str | None = None
+    n_rol: int | str = 1000  #: ACP rollout steps; 0: no critic pretraining; "auto": chosen (acpstudy.autosize)
     rollout_mode: str = "steps"  #: see ROLLOUT_MODES
     budget: int = 1_000_000  #: fine-tuning steps at most (n_fro + n_fine)
     tau: float | None = None  #: extended step limit tolerance (None: the task's default)
@@ -90,6 +100,7 @@ class PipelineConfig:
     critic: CriticConfig = field(default_factory=CriticConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
+    auto: AutoConfig = field(default_factory=AutoConfig)  #: how n_exp = auto and n_rol = auto choose
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, Method):
@@ -98,9 +109,10 @@ class PipelineConfig:
             except ValueError:
                 raise ConfigError(f"method must be one of np, ap, pirl, acp; got {self.method!r}") from None
         check_positive_int("seed", self.seed, minimum=0)
-        if self.n_exp is not None:
-            check_positive_int("n_exp", self.n_exp)
-        check_positive_int("n_rol", self.n_rol, minimum=0)
+        if self.n_exp is not None and not is_auto(self.n_exp):
+            check_positive_int("n_exp", self.n_exp)  # type: ignore[arg-type]
+        if not is_auto(self.n_rol):
+            check_positive_int("n_rol", self.n_rol, minimum=0)  # type: ignore[arg-type]
         check_positive_int("budget", self.budget)
         check_fraction("pirl_threshold", self.pirl_threshold, high=10.0)
         check_positive_int("pirl_window", self.pirl_window)
@@ -121,8 +133,17 @@ class PipelineConfig:
 
     # -- resolved values -----------------------------------------------------------------------
     @property
-    def expert_steps(self) -> int:
+    def expert_steps(self) -> int | str:
+        """Demonstration steps: the given ones, else the task's (Table I); "auto" when chosen."""
         return self.n_exp if self.n_exp is not None else self.task.n_exp
+
+    @property
+    def auto_n_exp(self) -> bool:
+        return self.method.pretrained and is_auto(self.n_exp)
+
+    @property
+    def auto_n_rol(self) -> bool:
+        return self.method is Method.ACP and is_auto(self.n_rol)
 
     @property
     def ppo_config(self) -> PPOConfig:
@@ -193,17 +214,8 @@ class PipelineConfig:
             "critic": asdict(self.critic),
             "eval": asdict(self.eval),
             "expert": asdict(self.expert),
+            "auto": asdict(self.auto) if (self.auto_n_exp or self.auto_n_rol) else None,
         }
-
-
-def _check_demonstrations(demos: Trajectories, task: TaskSpec, obs_dim: int, act_dim: int) -> None:
-    if demos.env_id and demos.env_id != task.env_id:
-        raise DataError(f"demonstrations were recorded on {demos.env_id}, not {task.env_id}")
-    if demos.obs_dim != obs_dim or demos.act_dim != act_dim:
-        raise DataError(
-            f"demonstrations have observations of size {demos.obs_dim} and actions of size "
-            f"{demos.act_dim}; {task.env_id} needs {obs_dim} and {act_dim}"
-        )
 
 
 @torch_threads()
@@ -233,28 +245,6 @@ def run_pipeline(
     obs_dim = spaces.flatdim(raw_venv.observation_space)
     act_dim = action_dim(raw_venv.action_space)  # a Discrete action is one number (its index)
 
-    demos: Trajectories | None = None
-    expert_info: dict[str, Any] | None = None
-    if method.pretrained:
-        if demonstrations is None:
-            t0 = time.perf_counter()
-            if expert is None:
-                expert = get_expert(task, config.expert, cache_dir=cache, progress=progress)
-            walls["expert"] = time.perf_counter() - t0
-            expert_info = expert.info.to_dict()
-            t0 = time.perf_counter()
-            demos = collect_demonstrations(expert, task, config.expert_steps, seed=seeds["demonstrations"])
-            walls["demonstrations"] = time.perf_counter() - t0
-        else:
-            _check_demonstrations(demonstrations, task, obs_dim, act_dim)
-            demos = demonstrations.head(config.n_exp) if config.n_exp is not None else demonstrations
-            expert_info = {"source": demonstrations.source}
-
-    obs_rms = (
-        observation_statistics(demos.observations, min_std=config.min_std)
-        if (demos is not None and ppo.normalize_obs)
-        else None
-    )
     policy_class, policy_kwargs = policy_spec(
         ppo,
         pretrained=method.pretrained,
@@ -263,57 +253,52 @@ def run_pipeline(
         head_arch=config.head_arch,
     )
     # Built now for its observation space (VecNormalize bounds it); its statistics are set below.
-    venv = wrap_vec_normalize(raw_venv, ppo, obs_rms=obs_rms, freeze_obs=config.freeze_obs_stats and method.pretrained)
+    venv = wrap_vec_normalize(raw_venv, ppo)
     policy = build_policy(policy_class, policy_kwargs, venv.observation_space, venv.action_space, seed=seeds["bc"])
 
-    bc_report = critic_report = None
+    demos: Trajectories | None = None
+    expert_info: dict[str, Any] | None = None
+    auto: dict[str, Any] = {}
+    if method.pretrained:
+        if demonstrations is None:
+            t0 = time.perf_counter()
+            if expert is None:
+                expert = get_expert(task, config.expert, cache_dir=cache, progress=progress)
+            walls["expert"] = time.perf_counter() - t0
+            expert_info = expert.info.to_dict()
+        else:
+            check_demonstrations(demonstrations, task.env_id, obs_dim, act_dim)
+            expert_info = {"source": demonstrations.source}
+        t0 = time.perf_counter()
+        demos, exp_auto = demonstration_stage(config, policy, expert=expert, given=demonstrations,
+                                              seed=seeds["demonstrations"], bc_seed=seeds["bc"], cache_dir=cache)
+        walls["demonstrations"] = time.perf_counter() - t0
+        if exp_auto is not None:
+            auto["n_exp"] = exp_auto.to_dict()
+
+    obs_rms = (
+        observation_statistics(demos.observations, min_std=config.min_std)
+        if (demos is not None and ppo.normalize_obs)
+        else None
+    )
+    set_observation_statistics(venv, obs_rms, freeze=config.freeze_obs_stats and method.pretrained)
+
+    bc_report = None
     bc_cache_hit = False
-    n_rol = 0
     if demos is not None:
         t0 = time.perf_counter()
         bc_report, bc_cache_hit = cached_behavioural_cloning(
             policy, demos, Normalizer(obs_rms=obs_rms), config.bc, seed=seeds["bc"], cache_dir=cache
         )
         walls["bc"] = time.perf_counter() - t0
-    targets_summary = None
-    if method is Method.ACP and config.n_rol > 0:
-        t0 = time.perf_counter()
-        rollouts = rollout_policy(
-            policy,
-            task,
-            Normalizer(obs_rms=obs_rms),
-            config.n_rol,
-            max_episode_steps=config.t_ext,
-            seed=seeds["rollouts"],
-            whole_episodes=config.rollout_mode == "episodes",
-        )
-        walls["rollouts"] = time.perf_counter() - t0
-        n_rol = len(rollouts)
-        ret_rms = None
-        if ppo.normalize_reward:
-            ret_rms = return_statistics(
-                rollouts.rewards, rollouts.episode_ends, rollouts.timesteps, gamma=ppo.gamma, time_limit=task.time_limit
-            )
-            venv.ret_rms = ret_rms.copy()  # type: ignore[attr-defined]
-        normalizer = Normalizer(obs_rms=obs_rms, ret_rms=ret_rms)
-        targets = critic_targets(
-            rollouts, gamma=ppo.gamma, time_limit=task.time_limit, normalizer=normalizer, min_tail=config.min_tail
-        )
-        targets_summary = targets.summary()
-        if len(targets):
-            t0 = time.perf_counter()
-            critic_report = pretrain_critic(policy, targets, normalizer, config.critic, seed=seeds["critic"])
-            walls["critic"] = time.perf_counter() - t0
-        else:
-            # Every rollout state's return is cut short by more than tau: none is a fair target.
-            log.warning(
-                "ACP on %s: none of the %d rollout steps has a return within tau of its true value "
-                "(cut %d steps after it at most, %d needed); the critic stays untrained",
-                task.env_id,
-                n_rol,
-                n_rol,
-                config.min_tail,
-            )
+    critic = CriticStage()
+    if method is Method.ACP and (config.auto_n_rol or int(config.n_rol) > 0):
+        critic = critic_stage(config, policy, obs_rms, seeds=seeds)
+        walls.update(critic.walls or {})
+        if critic.ret_rms is not None:
+            venv.ret_rms = critic.ret_rms.copy()  # type: ignore[attr-defined]
+        if critic.auto is not None:
+            auto["n_rol"] = critic.auto.to_dict()
 
     ft_cfg = FineTuneConfig(
         target=float(task.target_return),
@@ -345,14 +330,14 @@ def run_pipeline(
         method=method.value,
         seed=config.seed,
         n_exp=len(demos) if demos is not None else 0,
-        n_rol=n_rol,
+        n_rol=critic.n_rol,
         n_fro=ft.n_fro,
         n_fine=ft.n_fine,
         reached=ft.reached,
         target=float(task.target_return),
         final_return=ft.final_return,
         pretrained_return=ft.curve[0].mean if method.pretrained else None,
-        eval_steps=ft.eval_steps,
+        eval_steps=ft.eval_steps + critic.eval_steps,
         curve=ft.curve,
         wall_seconds=walls,
         seeds={"run": config.seed, **seeds, "expert": config.expert.seed},
@@ -361,11 +346,12 @@ def run_pipeline(
         expert=expert_info,
         bc=bc_report,
         bc_cache_hit=bc_cache_hit,
-        critic=critic_report,
+        critic=critic.report,
         t_ext=config.t_ext if method is Method.ACP else None,
         pirl_value_losses=ft.value_losses if method is Method.PIRL else (),
-        critic_targets=targets_summary,
+        critic_targets=critic.targets,
         early_updates=ft.early_updates,
+        auto=auto or None,
     )
     if output_dir is not None:
         _save_outputs(Path(output_dir), result, model, venv, demos)

@@ -27,19 +27,20 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 
 from .config import BCConfig, CriticConfig, check_positive_int
-from .data import Trajectories, TrajectoryRecorder
+from .data import Trajectories
 from .discrete import action_dim, categorical_bc_loss, is_discrete
-from .envs import make_env
 from .errors import DataError
 from .normalization import Normalizer
 from .policies import actor_parameters, critic_parameters
-from .seeding import torch_seeded
+from .streams import RolloutStream, take
 from .tasks import TaskSpec
 
 __all__ = [
     "CriticTargets",
     "FitReport",
+    "bc_loss",
     "behavioural_cloning",
+    "critic_loss",
     "critic_targets",
     "pretrain_critic",
     "rollout_policy",
@@ -83,6 +84,15 @@ class CriticTargets:
     episodes: np.ndarray  #: (n,) int, episode index within the rollouts
     after_time_limit: int  #: rollout steps left out for t >= T
     short_tail: int  #: rollout steps left out because their episode was cut too soon after them
+    steps: np.ndarray | None = None  #: (n,) int, each target's step index in the rollouts
+
+    def subset(self, mask: np.ndarray) -> CriticTargets:
+        """The targets where ``mask`` holds (the left-out counts stay those of the whole)."""
+        steps = None if self.steps is None else self.steps[mask]
+        return dataclasses.replace(
+            self, observations=self.observations[mask], returns=self.returns[mask], episodes=self.episodes[mask],
+            steps=steps,
+        )
 
     def __post_init__(self) -> None:
         if not (len(self.observations) == len(self.returns) == len(self.episodes)):
@@ -158,10 +168,7 @@ def behavioural_cloning(
     policy.set_training_mode(True)
 
     def loss_on(idx: th.Tensor) -> th.Tensor:
-        if discrete:
-            return categorical_bc_loss(policy, obs[idx], act[idx], label_smoothing=config.label_smoothing)
-        mean = policy.get_distribution(obs[idx]).distribution.mean  # type: ignore[union-attr]
-        return ((mean - act[idx]) ** 2).sum(dim=-1).mean()
+        return _bc_loss(policy, obs[idx], act[idx], config, discrete=discrete)
 
     report = _fit(
         actor_parameters(policy),
@@ -174,6 +181,25 @@ def behavioural_cloning(
     )
     policy.set_training_mode(False)
     return report
+
+
+def _bc_loss(
+    policy: ActorCriticPolicy, obs: th.Tensor, act: th.Tensor, config: BCConfig, *, discrete: bool
+) -> th.Tensor:
+    if discrete:
+        return categorical_bc_loss(policy, obs, act, label_smoothing=config.label_smoothing)
+    mean = policy.get_distribution(obs).distribution.mean  # type: ignore[union-attr]
+    return ((mean - act) ** 2).sum(dim=-1).mean()
+
+
+def bc_loss(
+    policy: ActorCriticPolicy, observations: np.ndarray, actions: np.ndarray, normalizer: Normalizer, config: BCConfig
+) -> float:
+    """BC's loss (as :func:`behavioural_cloning` minimises it) of ``policy`` on expert steps."""
+    obs = th.as_tensor(normalizer.observations(observations))
+    act = th.as_tensor(actions, dtype=th.float32)
+    with th.no_grad():
+        return float(_bc_loss(policy, obs, act, config, discrete=is_discrete(policy.action_space)))
 
 
 def _check_fits(policy: ActorCriticPolicy, data: Trajectories) -> None:
@@ -205,27 +231,9 @@ def rollout_policy(
     so the dataset may hold more than ``n_steps`` (up to ``max_episode_steps - 1`` more).
     """
     check_positive_int("n_rol", n_steps)
-    env = make_env(task.env_id, max_episode_steps=max_episode_steps)
-    env.action_space.seed(seed)
-    rec = TrajectoryRecorder()
-    obs, _ = env.reset(seed=seed)
-    with torch_seeded(seed):  # predict samples the actions from torch's global generator
-        while len(rec) < n_steps or (whole_episodes and rec.in_episode):
-            action, _ = policy.predict(normalizer.observations(obs[None]), deterministic=False)
-            next_obs, reward, terminated, truncated, _ = env.step(action[0])
-            rec.add(obs, action[0], float(reward), terminated, truncated)
-            obs = env.reset()[0] if (terminated or truncated) else next_obs
-    env.close()
-    return rec.build(
-        env_id=task.env_id,
-        source="bc-rollout",
-        metadata={
-            "max_episode_steps": max_episode_steps,
-            "seed": seed,
-            "requested_steps": n_steps,
-            "whole_episodes": whole_episodes,
-        },
-    )
+    stream = RolloutStream(policy, task, normalizer, max_episode_steps=max_episode_steps, seed=seed)
+    metadata = {"requested_steps": n_steps, "whole_episodes": whole_episodes}
+    return take(stream, n_steps, whole_episodes=whole_episodes, metadata=metadata)
 
 
 def critic_targets(
@@ -256,6 +264,7 @@ def critic_targets(
         observations=rollouts.observations[keep],
         returns=returns[keep],
         episodes=episode[keep],
+        steps=np.flatnonzero(keep),
         after_time_limit=int((~in_time).sum()),
         short_tail=int((in_time & ~long_tail).sum()),
     )
@@ -291,6 +300,14 @@ def validation_split(
 def _explained_variance(pred: th.Tensor, y: th.Tensor) -> float | None:
     var = float(th.var(y, unbiased=False))
     return None if var == 0 else 1.0 - float(th.var(y - pred, unbiased=False)) / var
+
+
+def critic_loss(policy: ActorCriticPolicy, data: CriticTargets, normalizer: Normalizer) -> float:
+    """Mean squared error of ``v_phi`` on ``data`` (in the units of its returns)."""
+    obs = th.as_tensor(normalizer.observations(data.observations))
+    with th.no_grad():
+        values = policy.predict_values(obs).flatten()
+    return float(((values - th.as_tensor(np.asarray(data.returns, dtype=np.float32))) ** 2).mean())
 
 
 def pretrain_critic(

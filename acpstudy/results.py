@@ -46,6 +46,8 @@ class PipelineResult:
     early_updates: tuple[UpdateStats, ...] = ()  #: per-update PPO statistics of the first updates
     #: BC's weights came from the cache (``acpstudy.bc_cache``): the same as a fit, not refitted
     bc_cache_hit: bool = False
+    #: n_exp = auto / n_rol = auto: how each size was chosen (acpstudy.autosize.AutoReport.to_dict)
+    auto: dict[str, Any] | None = None
 
     @property
     def critic_heldout_ev(self) -> float | None:
