@@ -63,6 +63,14 @@ def format_result(r: PipelineResult) -> str:
             f"\ncritic: {r.critic_targets['kept']:,} of {r.n_rol:,} rollout steps as targets, explained "
             f"variance on held-out episodes {'-' if ev is None else f'{ev:.2f}'}"
         )
+    for kind, report in (r.auto or {}).items():
+        if report["stopped"] == "reached":
+            returns += f"\n{kind} = auto: no rollout (the BC policy reached G_tar at its step-0 evaluation)"
+            continue
+        judged = [x for x in report["rounds"] if x["improvement"] is not None]
+        last = f", last improvement {judged[-1]['improvement']:.0%}" if judged else ""
+        returns += (f"\n{kind} = auto: {report['chosen']:,} steps ({report['stopped']} after "
+                    f"{len(report['rounds']) + 1} rounds{last}; tolerance {report['config']['tolerance']:.0%})")
     return f"{head}\n{table}\n{returns}"
 
 

@@ -19,6 +19,7 @@ from acpstudy.demonstrations import collect_demonstrations
 from acpstudy.envs import make_vec_env
 from acpstudy.errors import ConfigError
 from acpstudy.experts import Expert
+from acpstudy.formatting import format_result
 from acpstudy.normalization import Normalizer, wrap_vec_normalize
 from acpstudy.params import make_config, parse_assignment
 from acpstudy.pipelines import PipelineConfig, run_pipeline
@@ -142,6 +143,10 @@ def test_an_auto_run_is_the_fixed_run_of_the_sizes_it_chose(ip_task: TaskSpec, i
         assert report["stopped"] in ("converged", "max") and report["rounds"][-1]["steps"] == report["chosen"]
     assert r.config["n_exp"] == r.config["n_rol"] == "auto" and r.config["auto"]["rol_max"] == 1000
 
+    text = format_result(r)
+    for kind in ("n_exp", "n_rol"):
+        assert f"{kind} = auto: {getattr(r, kind):,} steps ({r.auto[kind]['stopped']} after" in text
+
     fixed = run_pipeline(PipelineConfig(task=ip_task, method="acp", seed=3, n_exp=r.n_exp, n_rol=r.n_rol, **FAST),
                          cache_dir=cache_dir, expert=ip_expert)
     assert fixed.auto is None and fixed.config["auto"] is None
@@ -161,6 +166,7 @@ def test_no_rollout_when_the_bc_policy_already_reaches_the_target(ip_task: TaskS
                      cache_dir=cache_dir, expert=ip_expert)
     assert r.reached and r.n_rol == 0 and r.n_fine == 0 and r.critic is None
     assert r.auto is not None and r.auto["n_rol"]["stopped"] == "reached"
+    assert "n_rol = auto: no rollout (the BC policy reached G_tar" in format_result(r)
     assert r.eval_steps == 2 * r.curve[0].eval_steps  # the check is the step-0 evaluation, made once more
     assert stage_seeds(0)["evaluation"] == r.seeds["evaluation"]
 
