@@ -83,6 +83,7 @@ class AutoReport:
     fits: int  #: fits made to decide (the pipeline's own fit on the chosen data comes after)
     wall_seconds: float
     config: dict[str, Any]
+    start: int = 0  #: the first round's size (auto.exp_start, or the task's T when that is None)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -127,8 +128,8 @@ def _grow(
 
 
 def _report(kind: str, data: Trajectories, rounds: list[AutoRound], stopped: str, fits: int,
-            t0: float, cfg: AutoConfig) -> AutoReport:
-    return AutoReport(kind, len(data), stopped, tuple(rounds), fits, time.perf_counter() - t0, asdict(cfg))
+            t0: float, cfg: AutoConfig, start: int) -> AutoReport:
+    return AutoReport(kind, len(data), stopped, tuple(rounds), fits, time.perf_counter() - t0, asdict(cfg), start)
 
 
 def auto_demonstrations(
@@ -141,6 +142,7 @@ def auto_demonstrations(
     cfg: AutoConfig,
     seed: int,
     cache_dir: Any,
+    time_limit: int,
 ) -> tuple[Trajectories, AutoReport]:
     """``D_exp`` of automatic size from an expert's stream (or the head of given demonstrations).
 
@@ -169,8 +171,9 @@ def auto_demonstrations(
         obs, act = demos.observations[start:], demos.actions[start:]
         return bc_loss(model[0], obs, act, model[1], bc), len(obs)
 
-    data, rounds, stopped, fits = _grow(cfg.sizes("exp"), extend, fit, score, cfg)
-    return data, _report("n_exp", data, rounds, stopped, fits, t0, cfg)
+    sizes = cfg.sizes("exp", time_limit=time_limit)
+    data, rounds, stopped, fits = _grow(sizes, extend, fit, score, cfg)
+    return data, _report("n_exp", data, rounds, stopped, fits, t0, cfg, sizes[0])
 
 
 def auto_rollouts(
@@ -227,8 +230,9 @@ def auto_rollouts(
             return None
         return critic_loss(twin, fresh, norm) / norm.reward_scale**2, len(fresh)
 
-    data, rounds, stopped, fits = _grow(cfg.sizes("rol"), extend, fit, score, cfg)
-    return data, _report("n_rol", data, rounds, stopped, fits, t0, cfg)
+    sizes = cfg.sizes("rol", time_limit=task.time_limit)
+    data, rounds, stopped, fits = _grow(sizes, extend, fit, score, cfg)
+    return data, _report("n_rol", data, rounds, stopped, fits, t0, cfg, sizes[0])
 
 
 def bc_reaches(policy: ActorCriticPolicy, task: TaskSpec, obs_rms: RunningMeanStd | None, *, episodes: int,

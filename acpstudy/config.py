@@ -307,15 +307,17 @@ class AutoConfig:
     """How ``n_exp = auto`` and ``n_rol = auto`` size the data (:mod:`acpstudy.autosize`).
 
     Data comes in rounds whose sizes grow by ``growth`` from ``exp_start`` / ``rol_start`` up to
-    ``exp_max`` / ``rol_max`` steps; after each round the fit on the data before it and the fit
-    one round earlier are scored on the round's new steps. Collection stops once the newer fit
-    is not better by more than ``tolerance`` (relative) for ``patience`` rounds in a row.
+    ``exp_max`` / ``rol_max`` steps (``exp_start = None``: the task's time limit T, so the first
+    rounds hold whole expert episodes and each round's new steps include new initial states).
+    After each round the fit on the data before it and the fit one round earlier are scored on
+    the round's new steps. Collection stops once the newer fit is not better by more than
+    ``tolerance`` (relative) for ``patience`` rounds in a row.
     """
 
     tolerance: float = 0.1
     patience: int = 1
     growth: float = 2.0
-    exp_start: int = 100
+    exp_start: int | None = None
     exp_max: int = 50_000
     rol_start: int = 250
     rol_max: int = 50_000
@@ -330,16 +332,23 @@ class AutoConfig:
             raise ConfigError(f"auto.growth must lie in (1, 10], got {self.growth!r}")
         for kind in ("exp", "rol"):
             start, cap = getattr(self, f"{kind}_start"), getattr(self, f"{kind}_max")
-            check_positive_int(f"auto.{kind}_start", start)
             check_positive_int(f"auto.{kind}_max", cap)
+            if start is None:
+                continue
+            check_positive_int(f"auto.{kind}_start", start)
             if cap < start:
                 raise ConfigError(f"auto.{kind}_max must be at least auto.{kind}_start ({start}), got {cap}")
         if not isinstance(self.skip_if_reached, bool):
             raise ConfigError(f"auto.skip_if_reached must be true or false, got {self.skip_if_reached!r}")
 
-    def sizes(self, kind: str) -> list[int]:
-        """The round sizes of ``kind`` (``"exp"`` or ``"rol"``): start, start * growth, ... max."""
+    def sizes(self, kind: str, *, time_limit: int | None = None) -> list[int]:
+        """The round sizes of ``kind`` (``"exp"`` or ``"rol"``): start, start * growth, ... max
+        (a start of None: ``time_limit``, the task's T)."""
         size, cap = getattr(self, f"{kind}_start"), getattr(self, f"{kind}_max")
+        if size is None:
+            if time_limit is None:
+                raise ConfigError(f"auto.{kind}_start is the task's time limit here; give one")
+            size = min(time_limit, cap)
         out = [size]
         while size < cap:
             size = min(cap, max(size + 1, int(round(size * self.growth))))

@@ -54,7 +54,8 @@ def demonstration_stage(
         return collect_demonstrations(expert, task, int(config.expert_steps), seed=seed), None
     ppo = config.ppo_config
     kwargs: dict[str, Any] = {"bc": config.bc, "normalize_obs": ppo.normalize_obs, "min_std": config.min_std,
-                              "cfg": config.auto, "seed": bc_seed, "cache_dir": cache_dir}
+                              "cfg": config.auto, "seed": bc_seed, "cache_dir": cache_dir,
+                              "time_limit": task.time_limit}
     if given is not None:
         return auto_demonstrations(given, policy, **kwargs)
     assert expert is not None

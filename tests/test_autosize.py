@@ -66,6 +66,7 @@ def test_a_rollout_stream_keeps_its_own_action_samples(ip_task: TaskSpec) -> Non
 def test_round_sizes_and_validation() -> None:
     assert AutoConfig(rol_start=250, rol_max=5000).sizes("rol") == [250, 500, 1000, 2000, 4000, 5000]
     assert AutoConfig(exp_start=100, exp_max=100).sizes("exp") == [100]
+    assert AutoConfig(exp_max=5000).sizes("exp", time_limit=1000) == [1000, 2000, 4000, 5000]  # start: T
     assert AutoConfig(growth=1.5, exp_start=2, exp_max=5).sizes("exp") == [2, 3, 4, 5]
     for bad, match in (({"growth": 1.0}, "auto.growth"), ({"rol_start": 500, "rol_max": 100}, "auto.rol_max"),
                        ({"tolerance": -0.1}, "auto.tolerance"), ({"patience": 0}, "auto.patience")):
@@ -138,6 +139,7 @@ def test_an_auto_run_is_the_fixed_run_of_the_sizes_it_chose(ip_task: TaskSpec, i
     assert r.auto is not None and set(r.auto) == {"n_exp", "n_rol"}
     assert r.n_exp == r.auto["n_exp"]["chosen"] and r.n_rol == r.auto["n_rol"]["chosen"] > 0
     assert r.n_exp in auto_cfg.sizes("exp") and r.n_rol in auto_cfg.sizes("rol")
+    assert r.auto["n_exp"]["start"] == 100 and r.auto["n_rol"]["start"] == 250
     assert r.n_tot == r.n_exp + r.n_rol + r.n_fro + r.n_fine
     for report in r.auto.values():
         assert report["stopped"] in ("converged", "max") and report["rounds"][-1]["steps"] == report["chosen"]
