@@ -39,7 +39,9 @@ MODES = {  # name -> the parameters it sets
     "auto n_rol": {"n_rol": "auto"},
     "auto n_exp": {"n_exp": "auto"},
     "auto both": {"n_rol": "auto", "n_exp": "auto"},
+    "fixed": {},  # the sizes given with --set (the sweeps' best, re-run on fresh seeds)
 }
+SWEEP_SEEDS = (0, 1, 2)  #: the sweeps' seeds; runs on other seeds are the fresh-seed check
 _KEEP = ("env_id", "method", "seed", "n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached", "target",
          "final_return", "pretrained_return", "eval_steps", "t_ext", "wall_seconds", "seeds", "provenance", "auto")
 
@@ -99,7 +101,8 @@ def report(out: Path, storage: str) -> None:
     from acpstudy.reports.collect import collect
 
     collection = collect(storage)
-    runs = _read(out / "runs.jsonl")
+    everything = _read(out / "runs.jsonl")
+    runs = [r for r in everything if r["seed"] in SWEEP_SEEDS]
     tasks = sorted({r["env_id"] for r in runs} | {s.task for s in collection.sweeps})
     table: list[dict[str, Any]] = []
     lines = [
@@ -141,7 +144,8 @@ def report(out: Path, storage: str) -> None:
                 sizes = ", ".join(f"{r['n_exp']:,} / {r['n_rol']:,}" for r in rows)
                 ntots = ", ".join(_k(r["value"]) + ("" if r["reached"] else "*") for r in rows)
                 lines.append(f"| {task} | {sizes} | {ntots} | {_k(_mean([r['value'] for r in rows]))} |")
-    revisions = sorted({r["provenance"].get("git_revision") or "?" for r in runs})
+    lines += _fresh(table, [r for r in everything if r["seed"] not in SWEEP_SEEDS])
+    revisions = sorted({r["provenance"].get("git_revision") or "?" for r in everything})
     versions = runs[0]["provenance"].get("versions", {}) if runs else {}
     lines += ["", f"Git revision(s) of the auto runs: {', '.join(revisions)}.",
               "Versions: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) + "."]
@@ -150,6 +154,40 @@ def report(out: Path, storage: str) -> None:
     (out / "table.md").write_text("\n".join(lines) + "\n")
     (out / "table.json").write_text(json.dumps(table, indent=1) + "\n")
     _figures(out / "figures", table)
+
+
+def _fresh(table: list[dict[str, Any]], runs: list[dict[str, Any]]) -> list[str]:
+    """The sweeps' best fixed values and the default auto rules, both on seeds the sweeps never saw
+    (the best of six noisy means is an optimistic estimate of that value's n_tot)."""
+    out = []
+    for row in table:
+        best, param = row["best"], row["parameter"]
+        if best is None or row["variant"] != f"auto {param}":
+            continue
+        fixed = [r for r in runs if r["env_id"] == row["task"] and r["mode"] == "fixed"
+                 and str(r["params"].get(param)) == str(int(best["value"]))]
+        auto = [r for r in runs if r["env_id"] == row["task"] and r.get("variant") == row["variant"]]
+        if not fixed or not auto:
+            continue
+        f_mean, a_mean = _mean([r["value"] for r in fixed]), _mean([r["value"] for r in auto])
+        seeds = sorted({r["seed"] for r in fixed} | {r["seed"] for r in auto})
+
+        def per_seed(rs: list[dict[str, Any]]) -> str:
+            ordered = sorted(rs, key=lambda r: r["seed"])
+            return ", ".join(_k(r["value"]) + ("" if r["reached"] else "*") for r in ordered)
+
+        chosen = ", ".join(f"{r[param]:,}" for r in sorted(auto, key=lambda r: r["seed"]))
+        out.append(f"| {row['task']} | {param} | {int(best['value']):,}: {per_seed(fixed)} → {_k(f_mean)} | "
+                   f"{chosen}: {per_seed(auto)} → {_k(a_mean)} | {a_mean / f_mean:.2f} | "
+                   f"{', '.join(map(str, seeds))} |")
+    if not out:
+        return []
+    return ["", "## On fresh seeds", "",
+            "The sweeps' best value was picked on seeds 0, 1, 2 after seeing their n_tot, so its mean there is",
+            "optimistic. Here it runs again on seeds the sweeps never saw, beside the default auto rule on the",
+            "same seeds.", "",
+            "| task | parameter | best fixed value: n_tot per seed → mean | auto: chosen, n_tot per seed → mean "
+            "| auto / fixed | seeds |", "|---|---|---|---|---:|---|", *out]
 
 
 def _row(task: str, param: str, points: list[dict[str, Any]], best: dict[str, Any] | None, label: str,
@@ -220,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--out", type=Path, default=Path("benchmarks/results/auto_sizes"))
     r.add_argument("--task", action="append", required=True, metavar="TASK=BUDGET")
     r.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    r.add_argument("--mode", action="append", choices=list(MODES), help="default: all three")
+    r.add_argument("--mode", action="append", choices=list(MODES), help="default: the three auto modes")
     r.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     p = sub.add_parser("report")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/auto_sizes"))
@@ -228,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.cmd == "run":
         params = dict(item.split("=", 1) for item in args.set)
-        run(args.out, _tasks(args.task), args.seeds, args.mode or list(MODES), params)
+        run(args.out, _tasks(args.task), args.seeds, args.mode or [m for m in MODES if m != "fixed"], params)
     else:
         report(args.out, args.storage)
     return 0
