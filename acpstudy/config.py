@@ -314,7 +314,8 @@ class AutoConfig:
     ``tolerance`` (relative) for ``patience`` rounds in a row.
     """
 
-    tolerance: float = 0.1
+    #: 0.3 measured better than 0.1 or as good on four tasks (benchmarks/results/auto_sizes/)
+    tolerance: float = 0.3
     patience: int = 1
     growth: float = 2.0
     exp_start: int | None = None

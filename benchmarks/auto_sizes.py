@@ -65,6 +65,39 @@ def variant(mode: str, params: dict[str, Any]) -> str:
     return ", ".join([mode, *(f"{k}={v}" for k, v in sorted(params.items()))])
 
 
+def _planned(mode: str, params: dict[str, str]) -> str:
+    """The label a run of ``mode`` with ``params`` will get (:func:`run_label`)."""
+    from dataclasses import asdict
+
+    from acpstudy.config import AutoConfig
+    from acpstudy.params import convert, lookup
+
+    defaults = asdict(AutoConfig())
+    kept = {k: v for k, v in params.items()
+            if not (k.startswith("auto.") and convert(lookup(k), v) == defaults[k.split(".", 1)[1]])}
+    return variant(mode, kept)
+
+
+def run_label(row: dict[str, Any]) -> str:
+    """The label of a recorded run, relative to today's defaults: its mode, the parameters it set,
+    and every ``auto.*`` value its recorded config holds that is no longer the default (a run
+    made before a default changed keeps what it ran with)."""
+    from dataclasses import asdict
+
+    from acpstudy.config import AutoConfig
+
+    params = {k: v for k, v in row.get("params", {}).items()
+              if k not in MODES[row["mode"]] and not k.startswith("auto.")}
+    defaults = asdict(AutoConfig())
+    for kind, report in (row.get("auto") or {}).items():
+        # the other size's settings do not apply
+        other = ("rol_", "skip_if_reached") if kind == "n_exp" else ("exp_",)
+        for name, value in report["config"].items():
+            if value != defaults[name] and not name.startswith(other):
+                params[f"auto.{name}"] = value
+    return variant(row["mode"], params)
+
+
 def run(out: Path, tasks: dict[str, int], seeds: list[int], modes: list[str], params: dict[str, str]) -> None:
     from acpstudy.objectives.objective import penalised_n_tot
     from acpstudy.params import make_config
@@ -73,14 +106,14 @@ def run(out: Path, tasks: dict[str, int], seeds: list[int], modes: list[str], pa
 
     out.mkdir(parents=True, exist_ok=True)
     path = out / "runs.jsonl"
-    done = {(r["env_id"], r.get("variant", r["mode"]), r["seed"]) for r in _read(path)}
-    todo = [(t, m, s) for t in tasks for m in modes for s in seeds if (t, variant(m, params), s) not in done]
+    done = {(r["env_id"], run_label(r), r["seed"]) for r in _read(path)}
+    todo = [(t, m, s) for t in tasks for m in modes for s in seeds if (t, _planned(m, params), s) not in done]
     for i, (task_id, mode, seed) in enumerate(todo, 1):
         config = make_config(get_task(task_id), "acp", seed=seed,
                              params={"budget": tasks[task_id], **MODES[mode], **params})
         result = run_pipeline(config)
         row = {k: result.to_dict()[k] for k in _KEEP}
-        row.update(mode=mode, variant=variant(mode, params), budget=config.budget,
+        row.update(mode=mode, variant=_planned(mode, params), budget=config.budget,
                    value=penalised_n_tot(result, config.budget), params={**MODES[mode], **params},
                    command=shlex.join([sys.executable, *sys.argv]))
         with path.open("a") as f:
@@ -101,7 +134,7 @@ def report(out: Path, storage: str) -> None:
     from acpstudy.reports.collect import collect
 
     collection = collect(storage)
-    everything = _read(out / "runs.jsonl")
+    everything = [{**r, "variant": run_label(r)} for r in _read(out / "runs.jsonl")]
     runs = [r for r in everything if r["seed"] in SWEEP_SEEDS]
     tasks = sorted({r["env_id"] for r in runs} | {s.task for s in collection.sweeps})
     table: list[dict[str, Any]] = []
@@ -136,14 +169,15 @@ def report(out: Path, storage: str) -> None:
                 lines.append(_line(table[-1]))
     both = [r for r in runs if r["mode"] == "auto both"]
     if both:
-        lines += ["", "## Both automatic", "", "| task | n_exp, n_rol per seed | n_tot per seed | mean n_tot |",
-                  "|---|---|---|---:|"]
+        lines += ["", "## Both automatic", "", "| task | run | n_exp / n_rol per seed | n_tot per seed | mean n_tot |",
+                  "|---|---|---|---|---:|"]
         for task in tasks:
-            rows = sorted((r for r in both if r["env_id"] == task), key=lambda r: r["seed"])
-            if rows:
+            for name in sorted({r["variant"] for r in both if r["env_id"] == task}):
+                rows = sorted((r for r in both if r["env_id"] == task and r["variant"] == name),
+                              key=lambda r: r["seed"])
                 sizes = ", ".join(f"{r['n_exp']:,} / {r['n_rol']:,}" for r in rows)
                 ntots = ", ".join(_k(r["value"]) + ("" if r["reached"] else "*") for r in rows)
-                lines.append(f"| {task} | {sizes} | {ntots} | {_k(_mean([r['value'] for r in rows]))} |")
+                lines.append(f"| {task} | {name} | {sizes} | {ntots} | {_k(_mean([r['value'] for r in rows]))} |")
     lines += _fresh(table, [r for r in everything if r["seed"] not in SWEEP_SEEDS])
     revisions = sorted({r["provenance"].get("git_revision") or "?" for r in everything})
     versions = runs[0]["provenance"].get("versions", {}) if runs else {}
