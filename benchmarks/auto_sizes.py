@@ -122,6 +122,12 @@ def run(out: Path, tasks: dict[str, int], seeds: list[int], modes: list[str], pa
               f"(n_exp {row['n_exp']:,}, n_rol {row['n_rol']:,}, reached {row['reached']})", flush=True)
 
 
+def _hit(r: dict[str, Any]) -> bool:
+    """Reached G_tar within the budget (a run may reach it on the update that crosses the budget:
+    then it counts as missed, as in the objective)."""
+    return bool(r["reached"]) and r.get("value", r["n_tot"]) == r["n_tot"]
+
+
 def _mean(values: list[float]) -> float:
     return statistics.fmean(values) if values else math.nan
 
@@ -160,7 +166,7 @@ def report(out: Path, storage: str) -> None:
                 for value, recs in sweep.points:
                     vals = [float(r.get("value", r["n_tot"])) for r in recs]
                     points.append({"value": value, "mean": _mean(vals), "seeds": len(vals),
-                                   "reached": sum(bool(r["reached"]) for r in recs), "per_seed": vals})
+                                   "reached": sum(_hit(r) for r in recs), "per_seed": vals})
             best = min(points, key=lambda p: p["mean"]) if points else None
             mode = f"auto {param}"
             labels = sorted({r.get("variant", r["mode"]) for r in runs if r["env_id"] == task and r["mode"] == mode})
@@ -176,7 +182,7 @@ def report(out: Path, storage: str) -> None:
                 rows = sorted((r for r in both if r["env_id"] == task and r["variant"] == name),
                               key=lambda r: r["seed"])
                 sizes = ", ".join(f"{r['n_exp']:,} / {r['n_rol']:,}" for r in rows)
-                ntots = ", ".join(_k(r["value"]) + ("" if r["reached"] else "*") for r in rows)
+                ntots = ", ".join(_k(r["value"]) + ("" if _hit(r) else "*") for r in rows)
                 lines.append(f"| {task} | {name} | {sizes} | {ntots} | {_k(_mean([r['value'] for r in rows]))} |")
     lines += _fresh(table, [r for r in everything if r["seed"] not in SWEEP_SEEDS])
     revisions = sorted({r["provenance"].get("git_revision") or "?" for r in everything})
@@ -208,7 +214,7 @@ def _fresh(table: list[dict[str, Any]], runs: list[dict[str, Any]]) -> list[str]
 
         def per_seed(rs: list[dict[str, Any]]) -> str:
             ordered = sorted(rs, key=lambda r: r["seed"])
-            return ", ".join(_k(r["value"]) + ("" if r["reached"] else "*") for r in ordered)
+            return ", ".join(_k(r["value"]) + ("" if _hit(r) else "*") for r in ordered)
 
         chosen = ", ".join(f"{r[param]:,}" for r in sorted(auto, key=lambda r: r["seed"]))
         out.append(f"| {row['task']} | {param} | {int(best['value']):,}: {per_seed(fixed)} → {_k(f_mean)} | "
@@ -229,7 +235,7 @@ def _row(task: str, param: str, points: list[dict[str, Any]], best: dict[str, An
     autos = sorted((r for r in runs if r["env_id"] == task and r.get("variant", r["mode"]) == label),
                    key=lambda r: r["seed"])
     return {"task": task, "parameter": param, "variant": label, "sweep": points, "best": best,
-            "auto": [{"seed": r["seed"], "chosen": r[param], "n_tot": r["value"], "reached": r["reached"],
+            "auto": [{"seed": r["seed"], "chosen": r[param], "n_tot": r["value"], "reached": _hit(r),
                       "stopped": r["auto"][param]["stopped"] if r.get("auto") else None,
                       "rounds": len(r["auto"][param]["rounds"]) if r.get("auto") else None} for r in autos],
             "auto_mean": _mean([r["value"] for r in autos])}
