@@ -193,7 +193,7 @@ def report(out: Path, storage: str) -> None:
         lines += ["", "Problems reading the storage: " + "; ".join(collection.problems)]
     (out / "table.md").write_text("\n".join(lines) + "\n")
     (out / "table.json").write_text(json.dumps(table, indent=1) + "\n")
-    _figures(out / "figures", table)
+    _figures(out / "figures", table, [r for r in everything if r["seed"] not in SWEEP_SEEDS])
 
 
 def _fresh(table: list[dict[str, Any]], runs: list[dict[str, Any]]) -> list[str]:
@@ -253,15 +253,18 @@ def _line(row: dict[str, Any]) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
-def _figures(folder: Path, table: list[dict[str, Any]]) -> None:
+def _figures(folder: Path, table: list[dict[str, Any]], fresh: list[dict[str, Any]]) -> None:
+    """Per task, n_tot over n_rol and over n_exp: the sweep (seeds 0-2), the default auto rule's
+    choices on the same seeds, and both again on the fresh seeds (hollow markers)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     folder.mkdir(parents=True, exist_ok=True)
     for task in sorted({r["task"] for r in table}):
-        rows = [r for r in table if r["task"] == task]
+        rows = [r for r in table if r["task"] == task and r["variant"] == f"auto {r['parameter']}"]
         fig, axes = plt.subplots(1, len(rows), figsize=(5 * len(rows), 3.6), squeeze=False)
         for ax, row in zip(axes[0], rows):
             pts = row["sweep"]
@@ -277,10 +280,23 @@ def _figures(folder: Path, table: list[dict[str, Any]]) -> None:
             for a in row["auto"]:
                 ax.plot([a["chosen"]], [a["n_tot"] / 1000], "D", color="tab:red", ms=6,
                         label="auto, per seed" if a is row["auto"][0] else None)
-            if any(p["value"] == 0 for p in pts) or any(a["chosen"] == 0 for a in row["auto"]):
+            param = row["parameter"]
+            mine = [r for r in fresh if r["env_id"] == task and r["variant"] in (f"auto {param}", )]
+            best = row["best"]
+            fixed = [r for r in fresh if r["env_id"] == task and r["mode"] == "fixed" and best is not None
+                     and str(r["params"].get(param)) == str(int(best["value"]))]
+            for i, r in enumerate(mine):
+                ax.plot([r[param]], [r["value"] / 1000], "D", mfc="none", color="tab:red", ms=7,
+                        label="auto, fresh seeds" if i == 0 else None)
+            for i, r in enumerate(fixed):
+                ax.plot([r[param]], [r["value"] / 1000], "*", mfc="none", color="tab:blue", ms=12,
+                        label="best fixed, fresh seeds" if i == 0 else None)
+            if (any(p["value"] == 0 for p in pts) or any(a["chosen"] == 0 for a in row["auto"])
+                    or any(r[param] == 0 for r in mine)):
                 ax.set_xscale("symlog", linthresh=100)
             else:
                 ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.set_xlabel(f"{row['parameter']} (steps)")
             ax.set_ylabel("n_tot (thousands)")
             ax.set_title(f"{task.split('-v')[0]}: n_tot over {row['parameter']}")
