@@ -129,7 +129,16 @@ _OBS_MIN_STD = {"InvertedDoublePendulum": 0.1}
 # more than it saves: Reacher holds better without it (2/3 seeds against 0/3), InvertedPendulum's
 # seed 2 reaches at 640 steps instead of 32, CartPole's ACP needs 565k steps with it against 62k
 # without (benchmarks/results/discrete/). No guard where none was measured to help.
-_GUARDS = {name: GuardConfig(actor_lr_scale=0.03) for name in ("InvertedDoublePendulum", "Hopper")}
+# Then (2026-12-15, the same 20k-step curves): a warm-up of the actor's rate over 10 updates on top
+# keeps InvertedDoublePendulum's ACP mean curve at 0.94 of its step-0 return (0.88 without) with
+# the same first steps at G_tar, but drops Hopper's AP to 0.82 (0.98 without): IDP only. On
+# Reacher the actor frozen for 5 updates holds ACP at 0.94 (0.88 with none, 0.87 with 0.03x;
+# target_kl 0.003 0.91) with the same final returns.
+_GUARDS = {
+    "InvertedDoublePendulum": GuardConfig(actor_lr_scale=0.03, lr_warmup=10),
+    "Hopper": GuardConfig(actor_lr_scale=0.03),
+    "Reacher": GuardConfig(actor_frozen_updates=5),
+}
 
 _TARGET_NOTES = {
     "HumanoidStandup": "no zoo score and no Gymnasium threshold; give target_return=VALUE",

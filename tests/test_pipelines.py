@@ -151,15 +151,17 @@ def test_a_task_s_measured_guard_is_the_pretrained_methods_default() -> None:
     from acpstudy.params import make_config
 
     idp = get_task("InvertedDoublePendulum-v5")
-    assert idp.guard == GuardConfig(actor_lr_scale=0.03) and GuardConfig() == GuardConfig.off()
+    assert idp.guard == GuardConfig(actor_lr_scale=0.03, lr_warmup=10) and GuardConfig() == GuardConfig.off()
     for method in ("ap", "pirl", "acp"):
         assert make_config(idp, method).to_dict()["guard"]["actor_lr_scale"] == 0.03
     assert make_config(idp, "np").guard_config == GuardConfig.off()
     # a --set changes one guard and keeps the task's others
     both = make_config(idp, "acp", params={"guard.target_kl": 0.01}).guard_config
     assert (both.target_kl, both.actor_lr_scale) == (0.01, 0.03)
-    assert make_config(idp, "acp", params={"guard.actor_lr_scale": 1}).guard_config == GuardConfig.off()
-    assert make_config(get_task("Reacher-v5"), "acp").guard_config == GuardConfig.off()
+    assert make_config(idp, "acp", params={"guard.actor_lr_scale": 1, "guard.lr_warmup": 0}).guard_config == \
+        GuardConfig.off()
+    assert make_config(get_task("Reacher-v5"), "acp").guard_config == GuardConfig(actor_frozen_updates=5)
+    assert make_config(get_task("InvertedPendulum-v5"), "acp").guard_config == GuardConfig.off()
 
 
 def test_tau_follows_the_gamma_ppo_uses() -> None:
