@@ -50,7 +50,8 @@ def test_each_paper_task_runs_acp_end_to_end(env_id: str, tmp_path: Path) -> Non
                             eval=EvalConfig(every=64, episodes=2), rollout_mode="episodes")
     r = run_pipeline(config, cache_dir=tmp_path, expert=expert)
     assert r.n_exp == 64 and r.n_rol >= 64
-    assert r.n_fine == 64 or (r.reached and r.n_fine == 0)
+    # the budget covers n_fro + n_fine: Reacher's default guard freezes the actor for 5 updates
+    assert r.n_fro + r.n_fine == 64 or (r.reached and r.n_fro + r.n_fine == 0)
     assert r.n_tot == r.n_exp + r.n_rol + r.n_fro + r.n_fine
     assert r.expert is not None and r.expert["algo"] == task.expert_algo
     assert r.t_ext is not None and r.t_ext >= task.time_limit
