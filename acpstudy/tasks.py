@@ -133,10 +133,13 @@ _OBS_MIN_STD = {"InvertedDoublePendulum": 0.1}
 # keeps InvertedDoublePendulum's ACP mean curve at 0.94 of its step-0 return (0.88 without) with
 # the same first steps at G_tar, but drops Hopper's AP to 0.82 (0.98 without): IDP only. On
 # Reacher the actor frozen for 5 updates holds ACP at 0.94 (0.88 with none, 0.87 with 0.03x;
-# target_kl 0.003 0.91) with the same final returns.
+# target_kl 0.003 0.91) with the same final returns. Walker2d (its expert landed then): with no
+# guard AP falls to 0.66 of its step-0 return on the mean curve, with 0.03x it holds 1.00; ACP
+# holds 1.00 either way, on 3 of 3 seeds with 0.03x against 2 of 3.
 _GUARDS = {
     "InvertedDoublePendulum": GuardConfig(actor_lr_scale=0.03, lr_warmup=10),
     "Hopper": GuardConfig(actor_lr_scale=0.03),
+    "Walker2d": GuardConfig(actor_lr_scale=0.03),
     "Reacher": GuardConfig(actor_frozen_updates=5),
 }
 

@@ -162,6 +162,7 @@ def test_a_task_s_measured_guard_is_the_pretrained_methods_default() -> None:
         GuardConfig.off()
     assert make_config(get_task("Reacher-v5"), "acp").guard_config == GuardConfig(actor_frozen_updates=5)
     assert make_config(get_task("InvertedPendulum-v5"), "acp").guard_config == GuardConfig.off()
+    assert make_config(get_task("Walker2d-v5"), "ap").guard_config == GuardConfig(actor_lr_scale=0.03)
 
 
 def test_tau_follows_the_gamma_ppo_uses() -> None:
