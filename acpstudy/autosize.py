@@ -46,7 +46,7 @@ from .bc_cache import cached_behavioural_cloning
 from .config import AutoConfig, BCConfig, CriticConfig, PPOConfig
 from .data import Trajectories
 from .evaluation import VectorEvaluator, policy_actor
-from .normalization import Normalizer, observation_statistics, return_statistics
+from .normalization import Normalizer, observation_statistics, rollout_normalizer
 from .pretraining import bc_loss, critic_loss, critic_targets, pretrain_critic
 from .streams import TrajectoryStream
 from .tasks import TaskSpec
@@ -199,11 +199,7 @@ def auto_rollouts(
         return None, AutoReport("n_rol", 0, "reached", (), 0, time.perf_counter() - t0, asdict(cfg))
 
     def normalizer(rollouts: Trajectories) -> Normalizer:
-        ret_rms = None
-        if ppo.normalize_reward:
-            ret_rms = return_statistics(rollouts.rewards, rollouts.episode_ends, rollouts.timesteps,
-                                        gamma=ppo.gamma, time_limit=task.time_limit)
-        return Normalizer(obs_rms=obs_rms, ret_rms=ret_rms)
+        return rollout_normalizer(rollouts, obs_rms, ppo, time_limit=task.time_limit)
 
     def targets(rollouts: Trajectories, norm: Normalizer) -> Any:
         return critic_targets(rollouts, gamma=ppo.gamma, time_limit=task.time_limit, normalizer=norm,

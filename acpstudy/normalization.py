@@ -16,12 +16,16 @@ The zoo wraps most MuJoCo tasks in SB3's ``VecNormalize``. Two facts decide whet
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from .config import PPOConfig
+
+if TYPE_CHECKING:
+    from .data import Trajectories
 
 __all__ = [
     "CLIP_OBS",
@@ -161,3 +165,14 @@ def set_observation_statistics(venv: VecEnv, obs_rms: RunningMeanStd | None, *, 
     nothing when it does not normalise observations or ``obs_rms`` is None."""
     if isinstance(venv, VecNormalize) and venv.norm_obs and obs_rms is not None:
         venv.obs_rms = FrozenRunningMeanStd.of(obs_rms) if freeze else obs_rms.copy()  # type: ignore[assignment]
+
+
+def rollout_normalizer(rollouts: Trajectories, obs_rms: RunningMeanStd | None, ppo: PPOConfig, *,
+                       time_limit: int) -> Normalizer:
+    """The normalisation critic pretraining uses on ``rollouts``: the given observation statistics
+    and, where PPO normalises rewards, the return statistic fine-tuning would hold after them."""
+    ret_rms = None
+    if ppo.normalize_reward:
+        ret_rms = return_statistics(rollouts.rewards, rollouts.episode_ends, rollouts.timesteps,
+                                    gamma=ppo.gamma, time_limit=time_limit)
+    return Normalizer(obs_rms=obs_rms, ret_rms=ret_rms)

@@ -22,7 +22,7 @@ from .data import Trajectories
 from .demonstrations import collect_demonstrations
 from .errors import DataError
 from .experts import Expert
-from .normalization import Normalizer, return_statistics
+from .normalization import Normalizer, rollout_normalizer
 from .pretraining import FitReport, critic_targets, pretrain_critic, rollout_policy
 from .streams import DemonstrationStream, RolloutStream
 
@@ -109,12 +109,7 @@ def critic_stage(
             seed=seeds["rollouts"], whole_episodes=config.rollout_mode == "episodes",
         )
     walls["rollouts"] = time.perf_counter() - t0
-    ret_rms = None
-    if ppo.normalize_reward:
-        ret_rms = return_statistics(
-            rollouts.rewards, rollouts.episode_ends, rollouts.timesteps, gamma=ppo.gamma, time_limit=task.time_limit
-        )
-    normalizer = Normalizer(obs_rms=obs_rms, ret_rms=ret_rms)
+    normalizer = rollout_normalizer(rollouts, obs_rms, ppo, time_limit=task.time_limit)
     targets = critic_targets(
         rollouts, gamma=ppo.gamma, time_limit=task.time_limit, normalizer=normalizer, min_tail=config.min_tail
     )
@@ -130,7 +125,7 @@ def critic_stage(
             "(cut %d steps after it at most, %d needed); the critic stays untrained",
             task.env_id, len(rollouts), len(rollouts), config.min_tail,
         )
-    return CriticStage(len(rollouts), report, targets.summary(), ret_rms, auto, eval_steps, walls)
+    return CriticStage(len(rollouts), report, targets.summary(), normalizer.ret_rms, auto, eval_steps, walls)
 
 
 def check_demonstrations(demos: Trajectories, env_id: str, obs_dim: int, act_dim: int) -> None:
