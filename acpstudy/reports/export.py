@@ -22,6 +22,7 @@ import optuna
 from ..errors import DataError
 from ..provenance import collect_provenance
 from ..storage import open_storage
+from ..tasks import PAPER_TASKS
 from . import figures as F
 from .ablations import ablation_csv, ablation_markdown, ablation_table
 from .collect import REEVAL_SEEDS, Collection, collect, reevaluate
@@ -66,7 +67,9 @@ def export(
     progress: bool = False,
     tasks: Iterable[str] | None = None,
     reeval_methods: Iterable[str] | None = None,
+    paper_tasks: bool = False,
 ) -> ExportReport:
+    """``paper_tasks``: Table I gets a row for each of the paper's 15 tasks, in its order, studies or not."""
     formats = tuple(formats)
     unknown = [f for f in formats if f not in FORMATS]
     if unknown:
@@ -80,7 +83,7 @@ def export(
     collection = collect(storage_url, tasks=tasks)
     if not collection.studies:
         raise DataError(collection.problems[0] if collection.problems else "no acpstudy studies to export")
-    table = table_one(collection)
+    table = table_one(collection, tasks=PAPER_TASKS if paper_tasks else None)
     problems = list(dict.fromkeys([*problems, *table.problems]))
     report = ExportReport(table=table, collection=collection, problems=problems)
     for fmt in formats:

@@ -12,7 +12,12 @@ Rules, as in the paper unless said otherwise:
 * averages: the mean reduction against NP over the tasks where NP converged, against AP and
   against PIRL over all tasks with both; across tasks also an interquartile mean (IQM: the mean
   of the middle 50%, the trimmed mean of Agarwal et al. 2021), with stratified-bootstrap CIs that
-  resample the seeds within each task (a bootstrap over two or three tasks means nothing).
+  resample the seeds within each task (a bootstrap over two or three tasks means nothing);
+* penalised (not the paper's; every seed counted): a seed that missed G_tar counts the study's
+  objective, n_exp + n_rol + n_fro + the whole budget (a lower bound of its true cost), so every
+  method with seeds has a mean and every task with ACP and X a reduction;
+* with ``tasks`` (``acpstudy export --paper-tasks``: the paper's 15), a row for each of them in
+  that order, studies or not, and the paper's own n_tot and reductions next to ours.
 """
 
 from __future__ import annotations
@@ -26,18 +31,32 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..methods import ACP, AP, COMPARED, METHODS, NP, PIRL, TABLE_METHODS
+from ..tasks import paper_table
 from . import stats
 from .collect import Collection, MethodResult
 
 __all__ = [
-    "Average", "Table", "TableRow", "reduction", "reduction_ci", "table_one", "to_csv", "to_latex", "to_markdown",
+    "Average", "Table", "TableRow", "paper_average", "penalised_reduction", "reduction", "reduction_ci",
+    "table_one", "to_csv", "to_latex", "to_markdown",
 ]
+
 
 def reduction(acp: MethodResult | None, other: MethodResult | None) -> float | None:
     """``100 (1 - n_tot(ACP) / n_tot(X))``; 100 where X did not converge; None where undefined."""
     if acp is None or other is None or not acp.reached:
         return None
     return stats.reduction(acp.values("n_tot"), other.values("n_tot") if other.reached else None)
+
+
+def penalised_reduction(acp: MethodResult | None, other: MethodResult | None) -> float | None:
+    """``100 (1 - mean value(ACP) / mean value(X))`` over every seed, missed ones at their objective."""
+    if acp is None or other is None or not _has_values(acp) or not _has_values(other):
+        return None
+    return 100.0 * (1.0 - acp.mean("value") / other.mean("value"))
+
+
+def _has_values(r: MethodResult) -> bool:
+    return bool(r.per_seed) and all(s.value is not None for s in r.per_seed)
 
 
 def reduction_ci(acp: MethodResult | None, other: MethodResult | None) -> tuple[float, float]:
@@ -59,6 +78,12 @@ class TableRow:
     results: dict[str, MethodResult | None]  #: np, ap, pirl, acp (None: no study)
     reductions: dict[str, float | None]  #: vs np, ap, pirl
     reduction_cis: dict[str, tuple[float, float]]
+    penalised: dict[str, float | None] = field(default_factory=dict)  #: vs np, ap, pirl, every seed counted
+    paper: dict[str, float | None] | None = None  #: the paper's Table I row (steps), None: not a paper task
+
+    def penalised_n_tot(self, method: str) -> float | None:
+        r = self.results.get(method)
+        return r.mean("value") if r is not None and _has_values(r) else None
 
     def n_tot(self, method: str) -> float | None:
         r = self.results.get(method)
@@ -107,25 +132,32 @@ class Table:
     averages: dict[str, Average]
     problems: tuple[str, ...] = ()
     notes: tuple[str, ...] = field(default_factory=tuple)
+    penalised: dict[str, Average] = field(default_factory=dict)  #: every seed counted (no intervals)
 
     @property
     def seed_counts(self) -> list[int]:
         return sorted({r.seeds for row in self.rows for r in row.results.values() if r is not None})
 
 
-def table_one(collection: Collection) -> Table:
-    """Table I of every task that has at least one of the four methods."""
+def table_one(collection: Collection, tasks: Sequence[str] | None = None) -> Table:
+    """Table I of every task that has at least one of the four methods; with ``tasks``, a row for
+    each of those (in that order), with or without studies, and the collection's other tasks after them."""
     rows = []
     problems = list(collection.problems)
-    for task in collection.tasks:
+    paper = paper_table()
+    order = [*tasks, *(t for t in collection.tasks if t not in tasks)] if tasks is not None else collection.tasks
+    for task in order:
         results = {m: collection.results.get((task, m)) for m in TABLE_METHODS}
-        if not any(results.values()):
+        if not any(results.values()) and (tasks is None or task not in tasks):
             continue
         acp = results[ACP]
         reds = {x: reduction(acp, results[x]) for x in COMPARED}
         cis = {x: reduction_ci(acp, results[x]) for x in COMPARED}
-        row = TableRow(task, results, reds, cis)
-        for m in row.missing:
+        pen = {x: penalised_reduction(acp, results[x]) for x in COMPARED}
+        row = TableRow(task, results, reds, cis, pen, paper.get(_name(task)))
+        if not any(results.values()):
+            problems.append(f"{task}: no study yet; its row shows 'n/a'")
+        for m in [] if not any(results.values()) else row.missing:
             problems.append(f"{task}: no study of method {m}; its columns show 'n/a'")
         for m, r in results.items():
             if r is not None and not r.reevaluated:
@@ -140,7 +172,12 @@ def table_one(collection: Collection) -> Table:
         averages[x] = Average(x, tuple(row.task for row in used),
                               tuple(float(v) for row in used if (v := row.reductions[x]) is not None),
                               tuple(_runs(row.results[ACP], row.results[x]) for row in used))
-    return Table(tuple(rows), averages, tuple(dict.fromkeys(problems)))
+    penalised = {}
+    for x in COMPARED:
+        used = [row for row in rows if row.penalised.get(x) is not None]
+        penalised[x] = Average(x, tuple(row.task for row in used),
+                               tuple(float(v) for row in used if (v := row.penalised[x]) is not None))
+    return Table(tuple(rows), averages, tuple(dict.fromkeys(problems)), penalised=penalised)
 
 
 def _row(rows: Sequence[TableRow], task: str) -> TableRow:
@@ -231,10 +268,16 @@ def to_markdown(table: Table) -> str:
         lines.append(f"| {_name(row.task)} | " + " | ".join(cells) + " |")
     lines += ["", "Average sample reduction of ACP (over tasks; 95% stratified-bootstrap CI: the seeds resampled "
               "within each task):", ""]
-    lines += ["| against | tasks | mean | IQM |", "|---|---:|---:|---:|"]
+    lines += ["| against | tasks | mean | IQM | penalised mean (tasks) | paper (15 tasks) |",
+              "|---|---:|---:|---:|---:|---:|"]
     for x, avg in table.averages.items():
+        pen = table.penalised.get(x)
+        pen_text = "n/a" if pen is None or not pen.values else f"{_pct(pen.mean)} ({len(pen.values)})"
         lines.append(f"| {METHODS[x].label} | {len(avg.values)} | {_pct(avg.mean if avg.values else None)}"
-                     f"{_ci_pct(avg.ci)} | {_pct(avg.iqm if avg.values else None)}{_ci_pct(avg.iqm_ci)} |")
+                     f"{_ci_pct(avg.ci)} | {_pct(avg.iqm if avg.values else None)}{_ci_pct(avg.iqm_ci)} | "
+                     f"{pen_text} | {paper_average(x):.1f}% |")
+    if any(row.paper is not None for row in table.rows):
+        lines += ["", *_paper_markdown(table)]
     lines += ["", "Seeds per method: " + "; ".join(
         f"{_name(row.task)} " + ", ".join(f"{m} {r.seeds}{'' if r.reevaluated else ' (search)'}"
                                           for m, r in row.results.items() if r is not None)
@@ -242,6 +285,52 @@ def to_markdown(table: Table) -> str:
     if table.problems:
         lines += ["", "Missing or left out:", ""] + [f"- {p}" for p in table.problems]
     return "\n".join(lines) + "\n"
+
+
+PAPER_KEYS = {NP: "np_ppo", AP: "ap_tot", PIRL: "pirl_tot", ACP: "acp_tot"}
+
+
+def _ours(row: TableRow, method: str) -> str:
+    """The strict mean where every seed reached, else ``≥`` the penalised mean (reached/seeds)."""
+    r = row.results.get(method)
+    if r is None:
+        return "n/a"
+    if r.reached:
+        return _k(r.mean("n_tot"))
+    pen = row.penalised_n_tot(method)
+    return ("≥" + _k(pen) if pen is not None else "−") + f" ({r.n_reached}/{r.seeds})"
+
+
+def _paper_markdown(table: Table) -> list[str]:
+    lines = ["Next to the paper's Table I (steps in thousands; ours: the strict mean where every seed reached, "
+             "else ≥ the penalised mean with reached/seeds; paper: − = NP did not reach G_tar within 1e6):", "",
+             "| Environment | " + " | ".join(f"{METHODS[m].label} ours | {METHODS[m].label} paper"
+                                          for m in TABLE_METHODS) + " | ACP ≤ paper |",
+             "|---|" + "---:|" * (2 * len(TABLE_METHODS) + 1)]
+    for row in table.rows:
+        cells = []
+        for m in TABLE_METHODS:
+            theirs = None if row.paper is None else row.paper.get(PAPER_KEYS[m])
+            cells += [_ours(row, m), "−" if theirs is None else _k(theirs)]
+        cells.append(_at_most_paper(row))
+        lines.append(f"| {_name(row.task)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def paper_average(against: str) -> float:
+    """The paper's average reduction of ACP against ``against`` over its 15 tasks, by its rule
+    (against NP only where NP converged): 86.1%, 30.9% and 20.5%."""
+    rows = paper_table().values()
+    values = [r[f"reduction_vs_{against}"] for r in rows if against != NP or r["np_ppo"] is not None]
+    return float(np.mean([v for v in values if v is not None]))
+
+
+def _at_most_paper(row: TableRow) -> str:
+    """yes / no: ACP's strict n_tot against the paper's; n/a without either."""
+    ours, theirs = row.n_tot(ACP), None if row.paper is None else row.paper.get(PAPER_KEYS[ACP])
+    if theirs is None or row.results.get(ACP) is None:
+        return "n/a"
+    return "yes" if ours is not None and ours <= theirs else "no"
 
 
 def to_latex(table: Table) -> str:
@@ -284,7 +373,12 @@ def to_csv(table: Table) -> str:
         header += [f"{m}_seeds", f"{m}_reached", f"{m}_reevaluated"]
     for x in COMPARED:
         header += [f"reduction_vs_{x}", f"reduction_vs_{x}_ci_low", f"reduction_vs_{x}_ci_high"]
-    header.append("missing")
+    for m in TABLE_METHODS:
+        header += [f"{m}_n_reached", f"{m}_n_tot_penalised"]
+    header += [f"penalised_reduction_vs_{x}" for x in COMPARED]
+    header += [f"paper_{m}_n_tot" for m in TABLE_METHODS]
+    header += [f"paper_reduction_vs_{x}" for x in COMPARED]
+    header += ["acp_at_most_paper", "missing"]
     w.writerow(header)
 
     def num(v: float | None) -> str:
@@ -304,7 +398,14 @@ def to_csv(table: Table) -> str:
             out += ["", "", ""] if r is None else [str(r.seeds), str(r.reached).lower(), str(r.reevaluated).lower()]
         for x in COMPARED:
             out += [num(row.reductions[x]), num(row.reduction_cis[x][0]), num(row.reduction_cis[x][1])]
-        out.append(" ".join(row.missing))
+        for m in TABLE_METHODS:
+            r = row.results[m]
+            out += ["", ""] if r is None else [str(r.n_reached), num(row.penalised_n_tot(m))]
+        out += [num(row.penalised.get(x)) for x in COMPARED]
+        paper = row.paper or {}
+        out += [num(paper.get(PAPER_KEYS[m])) for m in TABLE_METHODS]
+        out += [num(paper.get(f"reduction_vs_{x}")) for x in COMPARED]
+        out += [_at_most_paper(row), " ".join(row.missing)]
         w.writerow(out)
     for x, avg in table.averages.items():
         for stat, value, ci in (("mean", avg.mean, avg.ci), ("iqm", avg.iqm, avg.iqm_ci)):
@@ -312,5 +413,11 @@ def to_csv(table: Table) -> str:
             cells[header.index(f"reduction_vs_{x}")] = num(value if avg.values else None)
             cells[header.index(f"reduction_vs_{x}_ci_low")] = num(ci[0])
             cells[header.index(f"reduction_vs_{x}_ci_high")] = num(ci[1])
+            if stat == "mean":
+                cells[header.index(f"paper_reduction_vs_{x}")] = num(paper_average(x))
             w.writerow([*cells, ""])
+    for x, avg in table.penalised.items():
+        cells = [f"average_penalised_vs_{x}"] + [""] * (len(header) - 2)
+        cells[header.index(f"penalised_reduction_vs_{x}")] = num(avg.mean if avg.values else None)
+        w.writerow([*cells, ""])
     return buf.getvalue()

@@ -1,0 +1,101 @@
+#!/usr/bin/env bash
+# Table I on the paper's 15 tasks (issue 15), first pass: the default configuration of every
+# method (trial 0 of each study: the zoo's PPO hyperparameters, Table I's n_exp, the measured
+# fine-tuning guards), 3 seeds each, with the shipped in-window experts (benchmarks/experts/).
+# The Optuna searches of ACP and AP come after it, task by task (SEARCH=1, same trial count).
+#
+# A task runs only once its expert is shipped (`acpstudy experts`): the others are skipped and
+# said so. NP keeps the zoo's hyperparameters (1 trial); where the paper's NP did not reach G_tar
+# within 1e6 steps it runs 1 seed (the issue allows it), elsewhere 3.
+#
+# Resumable on any machine: the studies live in a working copy, runs/table1.db (so that the
+# committed file is not modified under the runs, which would mark their provenance "-dirty"), and
+# after every study it is copied (sqlite backup, consistent) to the committed
+# benchmarks/results/reproduction/studies.db. Started again, the script copies the committed
+# storage back if the working copy is missing, and a study that holds its trials is left as it is;
+# a stopped run loses only the seed runs of the trial in flight. To keep developing in the checkout
+# while it runs, run it from a worktree pinned at a commit and checkpoint into the checkout:
+#   git worktree add /tmp/t1 HEAD && cd /tmp/t1 && BIN=/work/main/.venv/bin PYTHONPATH=/tmp/t1 \
+#     COMMITTED=/work/main/benchmarks/results/reproduction/studies.db benchmarks/table1.sh
+#
+#   nohup benchmarks/table1.sh > runs/table1.log 2>&1 &
+#   TASKS="InvertedPendulum-v5 Reacher-v5" METHODS="acp ap" benchmarks/table1.sh
+#
+# Settings (environment): TASKS (default: the 15, in Table I's order), METHODS (default: acp ap pirl
+# np), BUDGET (fine-tuning steps per seed of AP, PIRL, ACP; default 300000, above every n_tot of
+# the paper's Table I), NP_BUDGET (default 1000000, the paper's), WORKERS (default 1), SEARCH
+# (1: after the default pass, Optuna searches of ACP and AP with TRIALS trials each; default 0),
+# TRIALS (default 8), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PAPER="Walker2d-v5 Hopper-v5 Ant-v5 Humanoid-v5 InvertedDoublePendulum-v5 InvertedPendulum-v5 Pusher-v5 \
+Reacher-v5 HalfCheetah-v5 Swimmer-v5 HumanoidStandup-v5 FetchPush-v4 FetchPickAndPlace-v4 FetchSlide-v4 FetchReach-v4"
+TASKS=${TASKS:-$PAPER}
+METHODS=${METHODS:-"acp ap pirl np"}
+BUDGET=${BUDGET:-300000}
+NP_BUDGET=${NP_BUDGET:-1000000}
+WORKERS=${WORKERS:-1}
+SEARCH=${SEARCH:-0}
+TRIALS=${TRIALS:-8}
+BIN=${BIN:-.venv/bin}
+WORK=${WORK:-runs/table1.db}
+COMMITTED=${COMMITTED:-benchmarks/results/reproduction/studies.db}
+STORAGE=sqlite:///$WORK
+# tasks whose paper NP did not reach G_tar within 1e6 steps: one NP seed
+NP_ONE_SEED="Walker2d-v5 Humanoid-v5 Pusher-v5 HalfCheetah-v5 Swimmer-v5 FetchPush-v4 FetchPickAndPlace-v4 \
+FetchSlide-v4 FetchReach-v4"
+PPO=ppo.learning_rate,ppo.n_steps,ppo.n_epochs,ppo.clip_range
+BC=bc.learning_rate,bc.epochs
+mkdir -p runs "$(dirname "$COMMITTED")"
+if [ ! -e "$WORK" ] && [ -e "$COMMITTED" ]; then
+  cp "$COMMITTED" "$WORK"
+  echo "resuming from $COMMITTED"
+fi
+
+checkpoint() {  # the working storage, copied consistently to the committed file
+  "$BIN/python" -c 'import sqlite3, sys
+src, dst = sqlite3.connect(sys.argv[1]), sqlite3.connect(sys.argv[2] + ".tmp")
+src.backup(dst); dst.close(); src.close()' "$WORK" "$COMMITTED"
+  mv "$COMMITTED.tmp" "$COMMITTED"
+}
+
+eval_every() {  # sparse evaluations where an episode is 1000 steps (30 of them per evaluation)
+  case $1 in
+    InvertedPendulum-v5|InvertedDoublePendulum-v5|Reacher-v5|Pusher-v5|Fetch*) echo 1000 ;;
+    *) echo 2000 ;;
+  esac
+}
+
+shipped=$("$BIN/acpstudy" experts --json | "$BIN/python" -c 'import json, sys
+print(" ".join(e["task"] for e in json.load(sys.stdin) if e.get("status") == "shipped" and e.get("in_window")))')
+
+study() {  # task method trials budget seeds [extra flags...]
+  local task=$1 method=$2 trials=$3 budget=$4 seeds=$5
+  shift 5
+  echo "== $task $method: $trials trial(s), $seeds seed(s), budget $budget ($(date -u +%FT%TZ))"
+  "$BIN/acpstudy" study run --task "$task" --method "$method" --storage "$STORAGE" --workers "$WORKERS" \
+    --n-trials "$trials" --budget "$budget" --seeds "$seeds" --eval-every "$(eval_every "$task")" "$@"
+  checkpoint
+}
+
+for task in $TASKS; do
+  if [[ " $shipped " != *" $task "* ]]; then
+    echo "== $task: skipped, no shipped in-window expert (acpstudy experts)"
+    continue
+  fi
+  for method in $METHODS; do
+    if [ "$method" = np ]; then
+      seeds=3
+      [[ " $NP_ONE_SEED " == *" $task "* ]] && seeds=1
+      study "$task" np 1 "$NP_BUDGET" "$seeds"
+    else
+      study "$task" "$method" 1 "$BUDGET" 3
+    fi
+  done
+done
+[ "$SEARCH" = 1 ] || exit 0
+for task in $TASKS; do  # the searches, same trial count for the methods compared
+  [[ " $shipped " == *" $task "* ]] || continue
+  study "$task" acp "$TRIALS" "$BUDGET" 3 --search "$PPO,$BC,critic.learning_rate,n_rol,tau"
+  study "$task" ap "$TRIALS" "$BUDGET" 3 --search "$PPO,$BC"
+done

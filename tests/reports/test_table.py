@@ -1,0 +1,86 @@
+"""Table I's rows for the paper's 15 tasks, the penalised means and the paper's numbers beside
+ours, from collected results built in memory (no storage, no figures: milliseconds)."""
+
+from __future__ import annotations
+
+import csv
+import io
+
+import pytest
+
+from acpstudy.records import SeedResult
+from acpstudy.reports.collect import Collection, MethodResult
+from acpstudy.reports.table import paper_average, table_one, to_csv, to_markdown
+from acpstudy.tasks import PAPER_TASKS
+
+BUDGET = 10_000
+
+
+def _result(task: str, method: str, fine: list[int | None], *, pre: int = 100) -> MethodResult:
+    """Seeds reaching G_tar after ``fine`` fine-tuning steps; None: missed within BUDGET."""
+    seeds = []
+    for i, n in enumerate(fine):
+        reached = n is not None
+        n_fine = n if n is not None else BUDGET
+        seeds.append(SeedResult(seed=1000 + i, n_exp=pre, n_rol=0, n_fro=0, n_fine=n_fine, n_tot=pre + n_fine,
+                                reached=reached, value=pre + n_fine, final_return=0.0))
+    return MethodResult(task=task, method=method, study=f"{task}-{method}", trial=0, per_seed=tuple(seeds),
+                        curves=(), reevaluated=True, source=f"{task}-{method}")
+
+
+@pytest.fixture
+def collection() -> Collection:
+    c = Collection(storage="sqlite:///memory")
+    ip = "InvertedPendulum-v5"
+    c.results[(ip, "np")] = _result(ip, "np", [4900, 5900, 6900], pre=0)
+    c.results[(ip, "ap")] = _result(ip, "ap", [1900, 2900, None])  # one seed missed
+    c.results[(ip, "acp")] = _result(ip, "acp", [900, 900, 900])
+    cp = "CartPole-v1"  # not a paper task: listed after the paper's
+    c.results[(cp, "acp")] = _result(cp, "acp", [400, 400, 400])
+    return c
+
+
+def test_paper_rows_come_in_table_one_order_with_or_without_studies(collection: Collection) -> None:
+    table = table_one(collection, tasks=PAPER_TASKS)
+    assert [r.task for r in table.rows] == [*PAPER_TASKS, "CartPole-v1"]
+    assert "Walker2d-v5: no study yet; its row shows 'n/a'" in table.problems
+    # without the paper's tasks asked for, only tasks with studies, sorted
+    assert [r.task for r in table_one(collection).rows] == ["CartPole-v1", "InvertedPendulum-v5"]
+
+
+def test_penalised_reduction_counts_the_missed_seed_at_its_budget(collection: Collection) -> None:
+    table = table_one(collection, tasks=PAPER_TASKS)
+    row = next(r for r in table.rows if r.task == "InvertedPendulum-v5")
+    assert row.reductions["ap"] == 100.0  # the paper's rule: AP did not converge
+    ap_penalised = (2000 + 3000 + 10_100) / 3
+    assert row.penalised_n_tot("ap") == pytest.approx(ap_penalised)
+    assert row.penalised["ap"] == pytest.approx(100 * (1 - 1000 / ap_penalised))
+    assert row.penalised["pirl"] is None  # no PIRL study
+    assert table.penalised["np"].tasks == ("InvertedPendulum-v5",)
+    assert table.penalised["np"].mean == pytest.approx(100 * (1 - 1000 / 5900))
+
+
+def test_csv_holds_15_paper_rows_with_the_papers_numbers(collection: Collection) -> None:
+    rows = list(csv.DictReader(io.StringIO(to_csv(table_one(collection, tasks=PAPER_TASKS)))))
+    by_env = {r["env"]: r for r in rows}
+    assert [r["env"] for r in rows[:15]] == [t.split("-v")[0] for t in PAPER_TASKS]
+    ip = by_env["InvertedPendulum"]
+    assert float(ip["acp_n_tot"]) == 1000 and float(ip["paper_acp_n_tot"]) == 3100
+    assert ip["acp_at_most_paper"] == "yes"
+    assert ip["ap_n_reached"] == "2" and ip["ap_n_tot"] == ""  # strict mean undefined, penalised given
+    assert float(ip["ap_n_tot_penalised"]) == pytest.approx((2000 + 3000 + 10_100) / 3)
+    assert by_env["Walker2d"]["acp_n_tot"] == "" and by_env["Walker2d"]["acp_at_most_paper"] == "n/a"
+    assert float(by_env["Walker2d"]["paper_acp_n_tot"]) == 56100
+    assert by_env["CartPole"]["paper_acp_n_tot"] == ""  # not a paper task
+    assert float(by_env["average_mean_vs_np"]["paper_reduction_vs_np"]) == pytest.approx(86.08, abs=0.01)
+    assert float(by_env["average_penalised_vs_ap"]["penalised_reduction_vs_ap"]) == pytest.approx(
+        100 * (1 - 1000 / ((2000 + 3000 + 10_100) / 3)))
+
+
+def test_markdown_puts_ours_next_to_the_papers(collection: Collection) -> None:
+    md = to_markdown(table_one(collection, tasks=PAPER_TASKS))
+    line = next(x for x in md.splitlines() if x.startswith("| InvertedPendulum | 5.9 |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    # NP ours/paper, AP ours/paper, PIRL ours/paper, ACP ours/paper, ACP <= paper
+    assert cells[1:] == ["5.9", "27.4", "≥5.0 (2/3)", "4.5", "n/a", "4.4", "1.0", "3.1", "yes"]
+    assert f"| {paper_average('ap'):.1f}% |" in md and "30.9%" in md
