@@ -9,7 +9,7 @@ penalised mean is a lower bound of its true cost, so the reduction of ACP agains
 (and the other way round).
 
     .venv/bin/python benchmarks/penalised_table.py --storage sqlite:///runs/reproduction.db \\
-        --out benchmarks/results/reproduction
+        --out benchmarks/results/reproduction-5tasks
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@
 # Settings (environment): TASKS, METHODS (default np ap pirl acp), ABLATIONS (default acp-no-ext
 # acp-no-res; empty: none), TRIALS (finished trials per study, default 20), NP_TRIALS (default
 # $TRIALS; 1 keeps NP at the zoo's hyperparameters), WORKERS (default 2), STORAGE (default
-# sqlite:///runs/reproduction.db), OUT (default benchmarks/results/reproduction), SWEEP (1: the
+# sqlite:///runs/reproduction.db), OUT (default benchmarks/results/reproduction-5tasks), SWEEP (1: the
 # n_rol sweep on the first task; default 1), EXPORT (1: export at the end; default 1), BUDGET
 # (fine-tuning steps per seed, default 1000000), PRUNER (default none; median cuts trials whose
 # learning curve trails the others'), CONFIG (a study config file every study reads, e.g. its
@@ -33,7 +33,7 @@ TRIALS=${TRIALS:-20}
 NP_TRIALS=${NP_TRIALS:-$TRIALS}
 WORKERS=${WORKERS:-2}
 STORAGE=${STORAGE:-sqlite:///runs/reproduction.db}
-OUT=${OUT:-benchmarks/results/reproduction}
+OUT=${OUT:-benchmarks/results/reproduction-5tasks}
 SWEEP=${SWEEP:-1}
 EXPORT=${EXPORT:-1}
 BUDGET=${BUDGET:-1000000}
