@@ -158,3 +158,14 @@ def test_every_shipped_expert_matches_its_recipe() -> None:
     shipped = [e for e in bank_entries() if e.info is not None]
     assert len(shipped) >= 9  # the paper's six and the three discrete experts
     assert [e.task for e in shipped if not e.fingerprint_matches] == []
+
+
+def test_the_heavy_fetch_recipes_are_lightened_and_say_so() -> None:
+    from acpstudy.experts.recipe import recipe
+
+    push = recipe(get_task("FetchPush-v4"), "tqc", backend="sb3")
+    assert push.kwargs["batch_size"] == 256 and push.kwargs["policy_kwargs"]["net_arch"] == [256, 256]
+    assert push.kwargs["policy_kwargs"]["n_critics"] == 2 and push.kwargs["her"]  # the rest is the zoo's
+    assert "instead of the zoo's 3x512 and 2048" in push.source and push.budget == 1_000_000
+    reach = recipe(get_task("FetchReach-v4"), "tqc", backend="sb3")  # a recipe a CPU trains: unchanged
+    assert reach.kwargs["policy_kwargs"]["net_arch"] == [64, 64] and "instead" not in reach.source

@@ -147,6 +147,17 @@ def _jsonable(value: Any) -> Any:
     return getattr(value, "__name__", None) or repr(value)
 
 
+#: Where the zoo's recipe cannot train on a CPU, the one change made to it, and why. The zoo's
+#: TQC+HER for FetchPush, FetchPickAndPlace and FetchSlide (3x512 networks, batch 2048) trains at
+#: 2.1 steps/s here (SBX, one thread: 5.5 days per 1e6 steps), its lighter variant at 41 steps/s
+#: (benchmarks/results/fetch_recipe_speed.json); the expert only has to land in the window.
+LIGHTER: dict[str, tuple[int, list[int], str]] = {
+    f"{name}-v4": (256, [256, 256], "net_arch [256, 256] and batch 256 instead of the zoo's 3x512 and 2048 "
+                   "(too slow on a CPU)")
+    for name in ("FetchPush", "FetchPickAndPlace", "FetchSlide")
+}
+
+
 def recipe(task: TaskSpec, algo: str, *, backend: str | None = None, budget: int | None = None) -> Recipe:
     """The zoo's recipe for an expert of ``task`` with ``algo``; ``budget`` overrides its n_timesteps."""
     backend = backend or default_backend(algo)
@@ -193,4 +204,10 @@ def recipe(task: TaskSpec, algo: str, *, backend: str | None = None, budget: int
     kwargs.update(v)  # the rest (batch_size, gamma, tau, learning_starts, ...) go to the algorithm as they are
     if task.goal_conditioned and policy == "MlpPolicy":
         policy = "MultiInputPolicy"
-    return Recipe(algo, backend, policy, kwargs, norm_obs, norm_reward, n_envs, budget or zoo_budget, entry.source)
+    source = entry.source
+    if algo == "tqc" and task.env_id in LIGHTER:
+        batch, net_arch, why = LIGHTER[task.env_id]
+        kwargs["batch_size"] = batch
+        kwargs["policy_kwargs"] = {**kwargs.get("policy_kwargs", {}), "net_arch": list(net_arch)}
+        source = f"{source}, with {why}"
+    return Recipe(algo, backend, policy, kwargs, norm_obs, norm_reward, n_envs, budget or zoo_budget, source)
