@@ -22,7 +22,8 @@
 #   TASKS="InvertedPendulum-v5 Reacher-v5" METHODS="acp ap" benchmarks/table1.sh
 #
 # Settings (environment): TASKS (default: the 15, in Table I's order), METHODS (default: acp ap pirl
-# np), BUDGET (fine-tuning steps per seed of AP, PIRL, ACP; default 300000, above every n_tot of
+# np; the ablations are methods too: acp-no-ext acp-no-res), SWEEPS (tasks of the Fig. 3 sweeps over
+# n_rol and n_exp, after the default pass; default none), BUDGET (fine-tuning steps per seed of AP, PIRL, ACP; default 300000, above every n_tot of
 # the paper's Table I), NP_BUDGET (default 1000000, the paper's), WORKERS (default 1), SEARCH
 # (1: after the default pass, Optuna searches of ACP and AP with TRIALS trials each; default 0),
 # TRIALS (default 8), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy).
@@ -37,6 +38,7 @@ NP_BUDGET=${NP_BUDGET:-1000000}
 WORKERS=${WORKERS:-1}
 SEARCH=${SEARCH:-0}
 TRIALS=${TRIALS:-8}
+SWEEPS=${SWEEPS:-}
 BIN=${BIN:-.venv/bin}
 WORK=${WORK:-runs/table1.db}
 COMMITTED=${COMMITTED:-benchmarks/results/reproduction/studies.db}
@@ -91,6 +93,15 @@ for task in $TASKS; do
     else
       study "$task" "$method" 1 "$BUDGET" 3
     fi
+  done
+done
+for task in $SWEEPS; do  # Fig. 3: n_rol (ACP) and n_exp (AP, the BC policy's step-0 return) on the grids
+  [[ " $shipped " == *" $task "* ]] || continue
+  for over in n_rol n_exp; do
+    echo "== $task sweep over $over ($(date -u +%FT%TZ))"
+    "$BIN/acpstudy" study sweep --task "$task" --over "$over" --storage "$STORAGE" --workers "$WORKERS" \
+      --budget "$BUDGET" --eval-every "$(eval_every "$task")"
+    checkpoint
   done
 done
 [ "$SEARCH" = 1 ] || exit 0
