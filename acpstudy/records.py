@@ -54,6 +54,7 @@ class SeedResult:
     eval_steps: int = 0  #: evaluation steps, not part of n_tot
     t_ext: int | None = None  #: the extended step limit used (ACP)
     wall_seconds: Mapping[str, int | float] = field(default_factory=dict)  #: per stage, seconds
+    critic_heldout_ev: float | None = None  #: ACP: the pretrained critic's explained variance on held-out episodes
 
     def __post_init__(self) -> None:
         for key in _COUNTS:
@@ -77,6 +78,7 @@ class SeedResult:
             "eval_steps": self.eval_steps,
             "t_ext": self.t_ext,
             "wall_seconds": dict(self.wall_seconds),
+            "critic_heldout_ev": self.critic_heldout_ev,
         }
 
     @classmethod
@@ -98,6 +100,7 @@ class SeedResult:
             eval_steps=int(d.get("eval_steps") or 0),
             t_ext=None if d.get("t_ext") is None else int(d["t_ext"]),
             wall_seconds={str(k): _count(wall, k) for k in wall},
+            critic_heldout_ev=None if d.get("critic_heldout_ev") is None else float(_count(d, "critic_heldout_ev")),
         )
 
 

@@ -167,3 +167,17 @@ def test_a_hit_past_the_budget_is_a_miss_and_the_value_is_monotone_in_steps() ->
     assert hits == sorted(hits)
     # the report of an overshooting evaluation stays within its seed's steps
     assert trial_step(0, 10_240, budget) == budget < trial_step(1, 0, budget)
+
+
+def test_the_seed_record_keeps_the_critics_held_out_fit() -> None:
+    """Issue 15 asks, per task, how well ACP's critic fitted: the record of an ACP seed keeps it."""
+    import dataclasses
+
+    from acpstudy.pretraining import FitReport
+
+    fit = FitReport(initial_loss=4.0, final_loss=1.0, gradient_steps=10, samples=900, wall_seconds=0.1,
+                    validation_explained_variance=0.56789)
+    record = seed_result(dataclasses.replace(_result(400, True, n_rol=900), method="acp", critic=fit), 10_000)
+    assert record.critic_heldout_ev == 0.5679
+    assert SeedResult.from_dict(record.to_dict()) == record
+    assert seed_result(_result(400, True), 10_000).critic_heldout_ev is None  # AP: no critic pretrained

@@ -98,6 +98,7 @@ def seed_result(r: PipelineResult, budget: int) -> SeedResult:
         eval_steps=r.eval_steps,
         t_ext=r.t_ext,
         wall_seconds={k: round(v, 3) for k, v in r.wall_seconds.items()},
+        critic_heldout_ev=None if (ev := r.critic_heldout_ev) is None else round(ev, 4),
     )
 
 

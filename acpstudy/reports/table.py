@@ -317,6 +317,12 @@ def _paper_markdown(table: Table) -> list[str]:
     return lines
 
 
+def _seed_mean(r: MethodResult | None, key: str) -> float | None:
+    """Mean over the seeds that recorded ``key`` (a record may predate it: None)."""
+    values = [float(v) for s in (r.per_seed if r is not None else ()) if (v := getattr(s, key)) is not None]
+    return float(np.mean(values)) if values else None
+
+
 def paper_average(against: str) -> float:
     """The paper's average reduction of ACP against ``against`` over its 15 tasks, by its rule
     (against NP only where NP converged): 86.1%, 30.9% and 20.5%."""
@@ -378,6 +384,7 @@ def to_csv(table: Table) -> str:
     header += [f"penalised_reduction_vs_{x}" for x in COMPARED]
     header += [f"paper_{m}_n_tot" for m in TABLE_METHODS]
     header += [f"paper_reduction_vs_{x}" for x in COMPARED]
+    header += ["ap_step0_return", "acp_step0_return", "acp_critic_heldout_ev", "acp_t_ext", "target"]
     header += ["acp_at_most_paper", "missing"]
     w.writerow(header)
 
@@ -405,6 +412,10 @@ def to_csv(table: Table) -> str:
         paper = row.paper or {}
         out += [num(paper.get(PAPER_KEYS[m])) for m in TABLE_METHODS]
         out += [num(paper.get(f"reduction_vs_{x}")) for x in COMPARED]
+        out += [num(_seed_mean(row.results[AP], "pretrained_return")),
+                num(_seed_mean(row.results[ACP], "pretrained_return")),
+                num(_seed_mean(row.results[ACP], "critic_heldout_ev")), num(_seed_mean(row.results[ACP], "t_ext")),
+                num(next((r.target for r in row.results.values() if r is not None and r.target is not None), None))]
         out += [_at_most_paper(row), " ".join(row.missing)]
         w.writerow(out)
     for x, avg in table.averages.items():

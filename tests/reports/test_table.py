@@ -84,3 +84,16 @@ def test_markdown_puts_ours_next_to_the_papers(collection: Collection) -> None:
     # NP ours/paper, AP ours/paper, PIRL ours/paper, ACP ours/paper, ACP <= paper
     assert cells[1:] == ["5.9", "27.4", "≥5.0 (2/3)", "4.5", "n/a", "4.4", "1.0", "3.1", "yes"]
     assert f"| {paper_average('ap'):.1f}% |" in md and "30.9%" in md
+
+
+def test_csv_says_where_acp_started_and_how_its_critic_fitted(collection: Collection) -> None:
+    import dataclasses
+
+    ip = "InvertedPendulum-v5"
+    acp = collection.results[(ip, "acp")]
+    seeds = tuple(dataclasses.replace(s, pretrained_return=900.0 + 10 * i, critic_heldout_ev=0.5 if i else None,
+                                      t_ext=1100) for i, s in enumerate(acp.per_seed))
+    collection.results[(ip, "acp")] = dataclasses.replace(acp, per_seed=seeds, target=950.0)
+    row = next(r for r in csv.DictReader(io.StringIO(to_csv(table_one(collection)))) if r["env"] == "InvertedPendulum")
+    assert float(row["acp_step0_return"]) == 910.0 and float(row["acp_critic_heldout_ev"]) == 0.5  # seeds with one
+    assert float(row["acp_t_ext"]) == 1100 and float(row["target"]) == 950 and row["ap_step0_return"] == ""
