@@ -149,8 +149,8 @@ def _jsonable(value: Any) -> Any:
 
 #: Where the zoo's recipe cannot train on a CPU, the one change made to it, and why. The zoo's
 #: TQC+HER for FetchPush, FetchPickAndPlace and FetchSlide (3x512 networks, batch 2048) trains at
-#: 2.1 steps/s here (SBX, one thread: 5.5 days per 1e6 steps), its lighter variant at 41 steps/s
-#: (benchmarks/results/fetch_recipe_speed.json); the expert only has to land in the window.
+#: 1.2 steps/s here (SBX, one thread, load 6 on 2 cores: 9 days per 1e6 steps), this lighter variant
+#: 20x faster (benchmarks/results/fetch_recipe_speed.json); the expert only has to land in the window.
 LIGHTER: dict[str, tuple[int, list[int], str]] = {
     f"{name}-v4": (256, [256, 256], "net_arch [256, 256] and batch 256 instead of the zoo's 3x512 and 2048 "
                    "(too slow on a CPU)")
