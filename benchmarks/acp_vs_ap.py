@@ -1,0 +1,103 @@
+"""The paper's open question from our data: on which tasks does ACP not improve over AP, and what
+do they have in common? (issue 15, item 5)
+
+Reads an exported Table I (``acpstudy export --paper-tasks``, ``table1.csv``) and sets beside
+each task's reduction of ACP against AP what might explain it:
+
+* the episode: T (Gymnasium's time limit) and whether it ends early (the task can terminate:
+  measured, the share of 30 episodes of the task's shipped expert that terminated before T);
+* T_ext - T, the extra steps of ACP's extended step limit (mean over ACP's seeds);
+* how close BC starts: the step-0 return of AP and of ACP, normalised (R - R_trivial) /
+  (G_tar - R_trivial) with the expert window's R_trivial (1.0 = at G_tar);
+* the critic's fit: its explained variance on held-out rollout episodes (mean over seeds);
+* the expert's normalised return (``acpstudy experts``).
+
+A reduction is the strict one where both methods reached G_tar on every seed, else the penalised
+one (every seed counted, a miss at its budget), marked "pen.".
+
+    .venv/bin/python benchmarks/acp_vs_ap.py --table benchmarks/results/reproduction/table1.csv \\
+        --out benchmarks/results/reproduction/acp_vs_ap.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from acpstudy.evaluation import VectorEvaluator
+from acpstudy.experts import ExpertConfig
+from acpstudy.experts.bank import bank_entries
+from acpstudy.experts.loading import load_expert
+from acpstudy.experts.store import bank_dir
+from acpstudy.tasks import PAPER_TASKS, get_task
+
+
+def _terminates(env_id: str) -> float | None:
+    """Share of 30 deterministic episodes of the shipped expert that ended before T."""
+    bank = bank_dir()
+    path = None if bank is None else bank / env_id / "policy.npz"
+    if path is None or not path.is_file():
+        return None
+    task = get_task(env_id)
+    expert = load_expert(path, task)
+    with VectorEvaluator(env_id, n_episodes=30, seed=12_345, flatten=not task.goal_conditioned) as ev:
+        lengths = ev.evaluate(expert.act).lengths
+    return float(np.mean([n < task.time_limit for n in lengths]))
+
+
+def _num(row: dict[str, str], key: str) -> float | None:
+    v = row.get(key, "")
+    return float(v) if v not in ("", None) else None
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--table", type=Path, required=True, help="table1.csv of acpstudy export --paper-tasks")
+    p.add_argument("--out", type=Path, required=True)
+    args = p.parse_args()
+    if not args.table.is_file():
+        raise SystemExit(f"acp_vs_ap: no such table: {args.table}")
+    rows = {r["env"]: r for r in csv.DictReader(args.table.open())}
+    experts = {e.task: e for e in bank_entries(config=ExpertConfig())}
+    lines = ["| task | T | ends early | T_ext − T | AP step 0 | ACP step 0 | critic EV | expert | ACP vs AP |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for env_id in PAPER_TASKS:
+        task = get_task(env_id)
+        row = rows.get(task.name)
+        entry = experts.get(env_id)
+        if row is None or _num(row, "acp_n_tot_penalised") is None or _num(row, "ap_n_tot_penalised") is None:
+            lines.append(f"| {task.name} | {task.time_limit} | | | | | | | not run |")
+            continue
+        info = entry.info if entry is not None else None
+        trivial = None if info is None or not info.window else info.window.get("baseline")
+        target = _num(row, "target")
+
+        def norm(key: str, row: dict[str, str] = row, trivial: float | None = trivial,
+                 target: float | None = target) -> str:
+            v = _num(row, key)
+            if v is None or trivial is None or target is None or target == trivial:
+                return ""
+            return f"{(v - trivial) / (target - trivial):.2f}"
+
+        t_ext = _num(row, "acp_t_ext")
+        ev = _num(row, "acp_critic_heldout_ev")
+        strict = _num(row, "reduction_vs_ap")
+        both = row.get("acp_reached") == "true" and row.get("ap_reached") == "true"
+        red = f"{strict:.1f}%" if both and strict is not None else f"{_num(row, 'penalised_reduction_vs_ap'):.1f}% pen."
+        ends = _terminates(env_id)
+        lines.append(
+            f"| {task.name} | {task.time_limit} | {'' if ends is None else f'{ends:.0%}'} | "
+            f"{'' if t_ext is None else f'{t_ext - task.time_limit:,.0f}'} | {norm('ap_step0_return')} | "
+            f"{norm('acp_step0_return')} | {'' if ev is None else f'{ev:.2f}'} | "
+            f"{'' if info is None else f'{info.normalised:.2f}'} | {red} |")
+    text = "\n".join([__doc__.split("\n\n")[0], "", *lines]) + "\n"
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
