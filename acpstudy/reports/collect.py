@@ -33,7 +33,7 @@ from ..errors import ConfigError
 from ..methods import METHODS
 from ..records import SeedCurve, SeedResult, SeedSummary
 from ..storage import StorageOptions, open_storage, redact
-from ..storage.queries import best_trial
+from ..storage.queries import best_trial, trial_counts
 from ..study.names import EXPERT_ATTR, SPEC_ATTR
 
 if TYPE_CHECKING:
@@ -83,6 +83,7 @@ class MethodResult(SeedSummary):
     source: str  #: the study the per-seed records come from (tuning or re-evaluation)
     params: dict[str, Any] = field(default_factory=dict)
     target: float | None = None  #: G_tar of the study
+    trials: int = 1  #: COMPLETE trials of the tuning study (the search the best one came from)
 
 
 @dataclass(frozen=True)
@@ -220,6 +221,7 @@ def _method_result(storage: Any, study: optuna.Study, spec: StudyInfo, best: Fro
         task=spec.task, method=spec.method, study=name, trial=best.number, per_seed=per_seed,
         curves=_curves(trial, f"study {source}", problems), reevaluated=reevaluated, source=source,
         params=dict(best.user_attrs.get("params", best.params)), target=spec.target,
+        trials=trial_counts(study).get(TrialState.COMPLETE, 0),
     )
 
 

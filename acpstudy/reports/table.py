@@ -278,10 +278,12 @@ def to_markdown(table: Table) -> str:
                      f"{pen_text} | {paper_average(x):.1f}% |")
     if any(row.paper is not None for row in table.rows):
         lines += ["", *_paper_markdown(table)]
-    lines += ["", "Seeds per method: " + "; ".join(
-        f"{_name(row.task)} " + ", ".join(f"{m} {r.seeds}{'' if r.reevaluated else ' (search)'}"
+    lines += ["", "Trials searched and seeds per method (\"search\": the numbers are the search trial's own, "
+              "not re-evaluated on fresh seeds): " + "; ".join(
+        f"{_name(row.task)} " + ", ".join(f"{m} {r.trials} trial{'s' if r.trials != 1 else ''} / {r.seeds} seeds"
+                                          f"{'' if r.reevaluated else ' (search)'}"
                                           for m, r in row.results.items() if r is not None)
-        for row in table.rows)]
+        for row in table.rows if any(row.results.values()))]
     if table.problems:
         lines += ["", "Missing or left out:", ""] + [f"- {p}" for p in table.problems]
     return "\n".join(lines) + "\n"
@@ -376,7 +378,7 @@ def to_csv(table: Table) -> str:
         if k in ("n_tot", "n_fine", "n_fro"):
             header += [f"{m}_{k}_ci_low", f"{m}_{k}_ci_high"]
     for m in TABLE_METHODS:
-        header += [f"{m}_seeds", f"{m}_reached", f"{m}_reevaluated"]
+        header += [f"{m}_seeds", f"{m}_reached", f"{m}_reevaluated", f"{m}_trials"]
     for x in COMPARED:
         header += [f"reduction_vs_{x}", f"reduction_vs_{x}_ci_low", f"reduction_vs_{x}_ci_high"]
     for m in TABLE_METHODS:
@@ -402,7 +404,8 @@ def to_csv(table: Table) -> str:
                 out += [num(ci[0]), num(ci[1])]
         for m in TABLE_METHODS:
             r = row.results[m]
-            out += ["", "", ""] if r is None else [str(r.seeds), str(r.reached).lower(), str(r.reevaluated).lower()]
+            out += ["", "", "", ""] if r is None else [str(r.seeds), str(r.reached).lower(), str(r.reevaluated).lower(),
+                                                       str(r.trials)]
         for x in COMPARED:
             out += [num(row.reductions[x]), num(row.reduction_cis[x][0]), num(row.reduction_cis[x][1])]
         for m in TABLE_METHODS:

@@ -97,3 +97,14 @@ def test_csv_says_where_acp_started_and_how_its_critic_fitted(collection: Collec
     row = next(r for r in csv.DictReader(io.StringIO(to_csv(table_one(collection)))) if r["env"] == "InvertedPendulum")
     assert float(row["acp_step0_return"]) == 910.0 and float(row["acp_critic_heldout_ev"]) == 0.5  # seeds with one
     assert float(row["acp_t_ext"]) == 1100 and float(row["target"]) == 950 and row["ap_step0_return"] == ""
+
+
+def test_every_cell_states_its_trial_count(collection: Collection) -> None:
+    import dataclasses
+
+    key = ("InvertedPendulum-v5", "acp")
+    collection.results[key] = dataclasses.replace(collection.results[key], trials=8)
+    table = table_one(collection, tasks=PAPER_TASKS)
+    row = next(r for r in csv.DictReader(io.StringIO(to_csv(table))) if r["env"] == "InvertedPendulum")
+    assert row["acp_trials"] == "8" and row["np_trials"] == "1" and row["pirl_trials"] == ""
+    assert "InvertedPendulum np 1 trial / 3 seeds, ap 1 trial / 3 seeds, acp 8 trials / 3 seeds" in to_markdown(table)
