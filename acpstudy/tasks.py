@@ -143,9 +143,7 @@ _GUARDS = {
     "Reacher": GuardConfig(actor_frozen_updates=5),
 }
 
-_TARGET_NOTES = {
-    "HumanoidStandup": "no zoo score and no Gymnasium threshold; give target_return=VALUE",
-}
+_TARGET_NOTES: dict[str, str] = {}  #: why a registry task has no default target (none has, today)
 
 
 def _read_csv(name: str) -> list[dict[str, str]]:

@@ -40,7 +40,7 @@ def _error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
             ["run", "--task", "InvertedPendulum-v5", "--set", "bc.epoch=3"],
             "unknown parameter 'bc.epoch'; did you mean bc.epochs",
         ),
-        (["run", "--task", "HumanoidStandup-v5"], "no default target return"),
+        (["run", "--task", "Pendulum-v1"], "is not in acpstudy's registry: give its target return"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str], argv: list[str], message: str) -> None:

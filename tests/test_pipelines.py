@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
 from pathlib import Path
@@ -120,7 +121,7 @@ def test_config_validation() -> None:
     with pytest.raises(ConfigError, match="method"):
         PipelineConfig(task=task, method="bc")
     with pytest.raises(TaskError, match="no default target"):
-        PipelineConfig(task=get_task("HumanoidStandup-v5"), method="np")
+        PipelineConfig(task=dataclasses.replace(task, target_return=None), method="np")
     assert PipelineConfig(task=task, method=Method.ACP).t_ext == 3302
     assert PipelineConfig(task=task, method=Method.ACP, extended_step_limit=False).t_ext == 1000
     with pytest.raises(ConfigError, match="rollout_mode must be one of steps, episodes"):

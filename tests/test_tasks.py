@@ -21,7 +21,9 @@ def test_the_registry_holds_the_papers_15_tasks() -> None:
         ("FetchReach-v4", -1.659, "rl_zoo3 benchmark: tqc on FetchReach-v1"),
         ("InvertedPendulum-v5", 950.0, "gymnasium reward_threshold of InvertedPendulum-v5"),  # no zoo score
         ("Reacher-v5", -3.75, "gymnasium reward_threshold of Reacher-v5"),
-        ("HumanoidStandup-v5", None, "none"),  # neither: the user must give one
+        # neither a zoo score nor a threshold: measured here, within the paper's NP n_tot (405k)
+        ("HumanoidStandup-v5", 144000.0, "measured: best 30-episode mean of the zoo PPO expert recipe (SB3) within "
+         "405k steps, the paper's NP n_tot (benchmarks/results/targets/HumanoidStandup-v5.json)"),
         # Gymnasium's 0.0 is unreachable: measured here (benchmarks/measure_target.py)
         ("Pusher-v5", -28.6, "measured: best 30-episode mean of the zoo-default SAC expert recipe (SBX) within 150k "
          "steps (benchmarks/results/targets/Pusher-v5.json)"),
