@@ -109,7 +109,7 @@ def export(
 def _figures(table: Table, collection: Collection, abl: list[Any], problems: list[str]) -> dict[str, F.Figure]:
     out: dict[str, F.Figure] = {}
     candidates: list[F.Figure | None] = [F.learning_curves(row.task, row.results) for row in table.rows]
-    candidates += [F.reduction_figure(table), F.ablation_figure(abl)]
+    candidates += [F.reduction_figure(table), F.paper_figure(table), F.ablation_figure(abl)]
     for sweep in collection.sweeps:
         try:
             candidates.append(F.sweep_figure(sweep))

@@ -15,13 +15,14 @@ from typing import Any
 
 import numpy as np
 
-from ..methods import ABLATION_METHODS, COMPARED, METHODS, TABLE_METHODS
+from ..methods import ABLATION_METHODS, ACP, AP, COMPARED, METHODS, TABLE_METHODS
 from ..records import SeedCurve
 from .ablations import AblationRow
 from .collect import MethodResult, SweepResult
-from .table import Table
+from .table import PAPER_KEYS, Table
 
-__all__ = ["Figure", "Series", "ablation_figure", "learning_curves", "reduction_figure", "sweep_figure"]
+__all__ = ["Figure", "Series", "ablation_figure", "learning_curves", "paper_figure", "reduction_figure",
+           "sweep_figure"]
 
 COLORS = {name: v.color for name, v in METHODS.items()}
 
@@ -48,6 +49,7 @@ class Figure:
     kind: str = "line"  #: "line" or "bar" (bar: x are category indices, categories name them)
     categories: tuple[str, ...] = ()
     logx: bool = False
+    logy: bool = False
     hlines: tuple[tuple[float, str], ...] = ()  #: (y, label)
     notes: tuple[str, ...] = field(default_factory=tuple)
 
@@ -113,6 +115,30 @@ def reduction_figure(table: Table) -> Figure | None:
         return None
     return Figure("reductions", "Sample reduction of ACP", "", "fewer environment steps (%)", tuple(series),
                   kind="bar", categories=cats)
+
+
+def paper_figure(table: Table) -> Figure | None:
+    """n_tot of ACP and AP per task, ours beside the paper's Table I (log scale). Ours is the
+    penalised mean (a seed that missed G_tar at its budget: a lower bound), which is the strict
+    mean where every seed reached."""
+    rows = [r for r in table.rows if r.paper is not None and any(r.results.get(m) for m in (ACP, AP))]
+    if not rows:
+        return None
+    cats = tuple(_name(r.task) for r in rows)
+    xs = tuple(float(i) for i in range(len(cats)))
+    series = []
+    for m, grey in ((ACP, "#555555"), (AP, "#aaaaaa")):
+        ours = [r.penalised_n_tot(m) for r in rows]
+        theirs = [None if r.paper is None else r.paper.get(PAPER_KEYS[m]) for r in rows]
+        series.append(Series(f"{METHODS[m].label} ours", xs, tuple(math.nan if v is None else v / 1000 for v in ours),
+                             color=COLORS[m]))
+        series.append(Series(f"{METHODS[m].label} paper", xs,
+                             tuple(math.nan if v is None else v / 1000 for v in theirs), color=grey))
+    missed = [f"{_name(r.task)} {METHODS[m].label} {res.n_reached}/{res.seeds}" for r in rows for m in (ACP, AP)
+              if (res := r.results.get(m)) is not None and not res.reached]
+    notes = (f"seeds that reached G_tar, where not all did (bar = lower bound): {', '.join(missed)}",) if missed else ()
+    return Figure("ours-vs-paper", "n_tot: ours and the paper's", "", "n_tot (thousands of steps, log)",
+                  tuple(series), kind="bar", categories=cats, logy=True, notes=notes)
 
 
 def ablation_figure(rows: list[AblationRow]) -> Figure | None:
@@ -211,7 +237,11 @@ def save_matplotlib(fig: Figure, out_dir: Path) -> list[Path]:
         ax.set_xticks(range(len(fig.categories)), fig.categories, rotation=30, ha="right", fontsize=8)
     if fig.logx:
         ax.set_xscale("log")
+    if fig.logy:
+        ax.set_yscale("log")
     ax.set(title=fig.title, xlabel=fig.xlabel, ylabel=fig.ylabel)
+    if fig.notes:  # under the axis, where a category axis has no label
+        ax.set_xlabel("\n".join(filter(None, [fig.xlabel, *fig.notes])), fontsize=6)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -254,4 +284,6 @@ def to_plotly(fig: Figure) -> Any:
                     template="plotly_white")
     if fig.logx:
         g.update_xaxes(type="log")
+    if fig.logy:
+        g.update_yaxes(type="log")
     return g

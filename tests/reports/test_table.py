@@ -108,3 +108,14 @@ def test_every_cell_states_its_trial_count(collection: Collection) -> None:
     row = next(r for r in csv.DictReader(io.StringIO(to_csv(table))) if r["env"] == "InvertedPendulum")
     assert row["acp_trials"] == "8" and row["np_trials"] == "1" and row["pirl_trials"] == ""
     assert "InvertedPendulum np 1 trial / 3 seeds, ap 1 trial / 3 seeds, acp 8 trials / 3 seeds" in to_markdown(table)
+
+
+def test_the_ours_vs_paper_figure_marks_lower_bounds(collection: Collection) -> None:
+    from acpstudy.reports.figures import paper_figure
+
+    fig = paper_figure(table_one(collection, tasks=PAPER_TASKS))
+    assert fig is not None and fig.categories == ("InvertedPendulum",) and fig.logy  # tasks with ACP or AP only
+    by_label = {s.label: s.y for s in fig.series}
+    assert by_label["ACP ours"] == (1.0,) and by_label["ACP paper"] == (3.1,) and by_label["AP paper"] == (4.5,)
+    assert by_label["AP ours"] == pytest.approx(((2000 + 3000 + 10_100) / 3 / 1000,))  # penalised: a lower bound
+    assert fig.notes and "InvertedPendulum AP 2/3" in fig.notes[0]
