@@ -10,8 +10,9 @@ import numpy as np
 
 from ..methods import ABLATIONS, ACP, ACP_NO_EXT, ACP_NO_RES
 from . import stats
+from .cells import _ci_k, _ci_pct, _k, _name, _pct
 from .collect import Collection, MethodResult
-from .table import _ci_k, _ci_pct, _k, _name, _pct, _runs, reduction
+from .table import _runs, reduction
 
 __all__ = ["AblationRow", "ablation_csv", "ablation_markdown", "ablation_table"]
 

@@ -19,7 +19,8 @@ from ..methods import ABLATION_METHODS, ACP, AP, COMPARED, METHODS, TABLE_METHOD
 from ..records import SeedCurve
 from .ablations import AblationRow
 from .collect import MethodResult, SweepResult
-from .table import PAPER_KEYS, Table
+from .paper import PAPER_KEYS
+from .table import Table
 
 __all__ = ["Figure", "Series", "ablation_figure", "learning_curves", "paper_figure", "reduction_figure",
            "sweep_figure"]

@@ -33,7 +33,9 @@ import numpy as np
 from ..methods import ACP, AP, COMPARED, METHODS, NP, PIRL, TABLE_METHODS
 from ..tasks import paper_table
 from . import stats
+from .cells import _ci_k, _ci_pct, _k, _name, _pct
 from .collect import Collection, MethodResult
+from .paper import PAPER_KEYS, at_most_paper, paper_average, paper_markdown, seed_mean
 
 __all__ = [
     "Average", "Table", "TableRow", "paper_average", "penalised_reduction", "reduction", "reduction_ci",
@@ -180,38 +182,7 @@ def table_one(collection: Collection, tasks: Sequence[str] | None = None) -> Tab
     return Table(tuple(rows), averages, tuple(dict.fromkeys(problems)), penalised=penalised)
 
 
-def _row(rows: Sequence[TableRow], task: str) -> TableRow:
-    return next(r for r in rows if r.task == task)
-
-
 # -- cells -----------------------------------------------------------------------------------
-
-
-def _k(steps: float) -> str:
-    """Steps in thousands, one decimal, as the paper prints them."""
-    return f"{steps / 1000:.1f}"
-
-
-def _name(task: str) -> str:
-    return task.split("-v")[0]
-
-
-def _cell(r: MethodResult | None, key: str) -> str | None:
-    if r is None:
-        return None
-    return _k(r.mean(key))
-
-
-def _pct(v: float | None) -> str:
-    return "n/a" if v is None else ("100%" if v == 100.0 else f"{v:.1f}%")
-
-
-def _ci_k(ci: tuple[float, float]) -> str:
-    return "" if math.isnan(ci[0]) else f" [{_k(ci[0])}, {_k(ci[1])}]"
-
-
-def _ci_pct(ci: tuple[float, float]) -> str:
-    return "" if math.isnan(ci[0]) else f" [{ci[0]:.1f}, {ci[1]:.1f}]"
 
 
 COLUMNS = (
@@ -277,7 +248,7 @@ def to_markdown(table: Table) -> str:
                      f"{_ci_pct(avg.ci)} | {_pct(avg.iqm if avg.values else None)}{_ci_pct(avg.iqm_ci)} | "
                      f"{pen_text} | {paper_average(x):.1f}% |")
     if any(row.paper is not None for row in table.rows):
-        lines += ["", *_paper_markdown(table)]
+        lines += ["", *paper_markdown(table)]
     lines += ["", "Trials searched and seeds per method (\"search\": the numbers are the search trial's own, "
               "not re-evaluated on fresh seeds): " + "; ".join(
         f"{_name(row.task)} " + ", ".join(f"{m} {r.trials} trial{'s' if r.trials != 1 else ''} / {r.seeds} seeds"
@@ -287,58 +258,6 @@ def to_markdown(table: Table) -> str:
     if table.problems:
         lines += ["", "Missing or left out:", ""] + [f"- {p}" for p in table.problems]
     return "\n".join(lines) + "\n"
-
-
-PAPER_KEYS = {NP: "np_ppo", AP: "ap_tot", PIRL: "pirl_tot", ACP: "acp_tot"}
-
-
-def _ours(row: TableRow, method: str) -> str:
-    """The strict mean where every seed reached, else ``≥`` the penalised mean (reached/seeds)."""
-    r = row.results.get(method)
-    if r is None:
-        return "n/a"
-    if r.reached:
-        return _k(r.mean("n_tot"))
-    pen = row.penalised_n_tot(method)
-    return ("≥" + _k(pen) if pen is not None else "−") + f" ({r.n_reached}/{r.seeds})"
-
-
-def _paper_markdown(table: Table) -> list[str]:
-    lines = ["Next to the paper's Table I (steps in thousands; ours: the strict mean where every seed reached, "
-             "else ≥ the penalised mean with reached/seeds; paper: − = NP did not reach G_tar within 1e6):", "",
-             "| Environment | " + " | ".join(f"{METHODS[m].label} ours | {METHODS[m].label} paper"
-                                          for m in TABLE_METHODS) + " | ACP ≤ paper |",
-             "|---|" + "---:|" * (2 * len(TABLE_METHODS) + 1)]
-    for row in table.rows:
-        cells = []
-        for m in TABLE_METHODS:
-            theirs = None if row.paper is None else row.paper.get(PAPER_KEYS[m])
-            cells += [_ours(row, m), "−" if theirs is None else _k(theirs)]
-        cells.append(_at_most_paper(row))
-        lines.append(f"| {_name(row.task)} | " + " | ".join(cells) + " |")
-    return lines
-
-
-def _seed_mean(r: MethodResult | None, key: str) -> float | None:
-    """Mean over the seeds that recorded ``key`` (a record may predate it: None)."""
-    values = [float(v) for s in (r.per_seed if r is not None else ()) if (v := getattr(s, key)) is not None]
-    return float(np.mean(values)) if values else None
-
-
-def paper_average(against: str) -> float:
-    """The paper's average reduction of ACP against ``against`` over its 15 tasks, by its rule
-    (against NP only where NP converged): 86.1%, 30.9% and 20.5%."""
-    rows = paper_table().values()
-    values = [r[f"reduction_vs_{against}"] for r in rows if against != NP or r["np_ppo"] is not None]
-    return float(np.mean([v for v in values if v is not None]))
-
-
-def _at_most_paper(row: TableRow) -> str:
-    """yes / no: ACP's strict n_tot against the paper's; n/a without either."""
-    ours, theirs = row.n_tot(ACP), None if row.paper is None else row.paper.get(PAPER_KEYS[ACP])
-    if theirs is None or row.results.get(ACP) is None:
-        return "n/a"
-    return "yes" if ours is not None and ours <= theirs else "no"
 
 
 def to_latex(table: Table) -> str:
@@ -415,11 +334,11 @@ def to_csv(table: Table) -> str:
         paper = row.paper or {}
         out += [num(paper.get(PAPER_KEYS[m])) for m in TABLE_METHODS]
         out += [num(paper.get(f"reduction_vs_{x}")) for x in COMPARED]
-        out += [num(_seed_mean(row.results[AP], "pretrained_return")),
-                num(_seed_mean(row.results[ACP], "pretrained_return")),
-                num(_seed_mean(row.results[ACP], "critic_heldout_ev")), num(_seed_mean(row.results[ACP], "t_ext")),
+        out += [num(seed_mean(row.results[AP], "pretrained_return")),
+                num(seed_mean(row.results[ACP], "pretrained_return")),
+                num(seed_mean(row.results[ACP], "critic_heldout_ev")), num(seed_mean(row.results[ACP], "t_ext")),
                 num(next((r.target for r in row.results.values() if r is not None and r.target is not None), None))]
-        out += [_at_most_paper(row), " ".join(row.missing)]
+        out += [at_most_paper(row), " ".join(row.missing)]
         w.writerow(out)
     for x, avg in table.averages.items():
         for stat, value, ci in (("mean", avg.mean, avg.ci), ("iqm", avg.iqm, avg.iqm_ci)):

@@ -10,7 +10,8 @@ import pytest
 
 from acpstudy.records import SeedResult
 from acpstudy.reports.collect import Collection, MethodResult
-from acpstudy.reports.table import paper_average, table_one, to_csv, to_markdown
+from acpstudy.reports.paper import paper_average
+from acpstudy.reports.table import table_one, to_csv, to_markdown
 from acpstudy.tasks import PAPER_TASKS
 
 BUDGET = 10_000
