@@ -169,3 +169,27 @@ def test_the_heavy_fetch_recipes_are_lightened_and_say_so() -> None:
     assert "instead of the zoo's 3x512 and 2048" in push.source and push.budget == 1_000_000
     reach = recipe(get_task("FetchReach-v4"), "tqc", backend="sb3")  # a recipe a CPU trains: unchanged
     assert reach.kwargs["policy_kwargs"]["net_arch"] == [64, 64] and "instead" not in reach.source
+
+
+def test_a_her_replay_buffer_survives_a_snapshot(tmp_path: Path) -> None:
+    """FetchPush's snapshot could not be resumed: HER's per-step infos were saved as a pickle."""
+    from sb3_contrib import TQC
+    from stable_baselines3 import HerReplayBuffer
+
+    from acpstudy.experts.snapshots import load_buffer, save_buffer
+
+    def model() -> TQC:
+        env = make_env("FetchReach-v4", flatten=False)
+        return TQC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, buffer_size=500, seed=0,
+                   learning_starts=200, policy_kwargs={"net_arch": [8, 8], "n_critics": 1}, device="cpu")
+
+    a = model()
+    a.learn(120)  # random steps: 2 episodes and a part, HER's bookkeeping included
+    save_buffer(a.replay_buffer, tmp_path / "buffer.npz")
+    b = model()
+    load_buffer(b.replay_buffer, tmp_path / "buffer.npz")
+    assert b.replay_buffer.pos == a.replay_buffer.pos == 120
+    assert np.array_equal(b.replay_buffer.observations["observation"][:120],
+                          a.replay_buffer.observations["observation"][:120])
+    assert np.array_equal(b.replay_buffer.ep_length[:120], a.replay_buffer.ep_length[:120])
+    b.replay_buffer.sample(16)  # HER samples virtual goals from the restored episodes

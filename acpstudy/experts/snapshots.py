@@ -120,6 +120,8 @@ def save_buffer(buffer: Any, path: Path) -> None:
     n = buffer.buffer_size if buffer.full else int(buffer.pos)
     arrays: dict[str, np.ndarray] = {"__pos": np.array(buffer.pos), "__full": np.array(buffer.full)}
     for name, value in vars(buffer).items():
+        if isinstance(value, np.ndarray) and value.dtype == object:
+            continue  # HER's per-step info dicts: a pickle, which a snapshot never loads; resumed as {}
         if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == buffer.buffer_size:
             arrays[name] = value[:n]
         elif isinstance(value, dict) and value and all(isinstance(v, np.ndarray) for v in value.values()):
@@ -136,7 +138,12 @@ def load_buffer(buffer: Any, path: Path) -> None:
         for name in f.files:
             if name.startswith("__"):
                 continue
-            data = f[name]
+            try:
+                data = f[name]
+            except ValueError:  # an object array (HER's infos) an older snapshot pickled: left empty
+                if isinstance(getattr(buffer, name, None), np.ndarray) and getattr(buffer, name).dtype == object:
+                    continue
+                raise
             if "//" in name:
                 attr, key = name.split("//", 1)
                 target = getattr(buffer, attr)[key]
