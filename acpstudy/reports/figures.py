@@ -18,6 +18,7 @@ import numpy as np
 from ..methods import ABLATION_METHODS, ACP, AP, COMPARED, METHODS, TABLE_METHODS
 from ..records import SeedCurve
 from .ablations import AblationRow
+from .cells import _name
 from .collect import MethodResult, SweepResult
 from .paper import PAPER_KEYS
 from .table import Table
@@ -53,10 +54,6 @@ class Figure:
     logy: bool = False
     hlines: tuple[tuple[float, str], ...] = ()  #: (y, label)
     notes: tuple[str, ...] = field(default_factory=tuple)
-
-
-def _name(task: str) -> str:
-    return task.split("-v")[0]
 
 
 def _slug(text: str) -> str:
@@ -130,7 +127,7 @@ def paper_figure(table: Table) -> Figure | None:
     series = []
     for m, grey in ((ACP, "#555555"), (AP, "#aaaaaa")):
         ours = [r.penalised_n_tot(m) for r in rows]
-        theirs = [None if r.paper is None else r.paper.get(PAPER_KEYS[m]) for r in rows]
+        theirs = [r.paper.get(PAPER_KEYS[m]) for r in rows if r.paper is not None]
         series.append(Series(f"{METHODS[m].label} ours", xs, tuple(math.nan if v is None else v / 1000 for v in ours),
                              color=COLORS[m]))
         series.append(Series(f"{METHODS[m].label} paper", xs,

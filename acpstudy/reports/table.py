@@ -159,14 +159,14 @@ def table_one(collection: Collection, tasks: Sequence[str] | None = None) -> Tab
         row = TableRow(task, results, reds, cis, pen, paper.get(_name(task)))
         if not any(results.values()):
             problems.append(f"{task}: no study yet; its row shows 'n/a'")
-        for m in [] if not any(results.values()) else row.missing:
-            problems.append(f"{task}: no study of method {m}; its columns show 'n/a'")
+        else:
+            problems += [f"{task}: no study of method {m}; its columns show 'n/a'" for m in row.missing]
         for m, r in results.items():
             if r is not None and not r.reevaluated:
                 problems.append(f"{task} {m}: best trial {r.trial} of {r.study} is not re-evaluated "
                                 "(numbers from the search itself)")
         rows.append(row)
-    averages = {}
+    averages, penalised = {}, {}
     for x in COMPARED:
         used = [row for row in rows if row.reductions[x] is not None]
         if x == NP:  # the paper averages against NP only where NP converged
@@ -174,11 +174,8 @@ def table_one(collection: Collection, tasks: Sequence[str] | None = None) -> Tab
         averages[x] = Average(x, tuple(row.task for row in used),
                               tuple(float(v) for row in used if (v := row.reductions[x]) is not None),
                               tuple(_runs(row.results[ACP], row.results[x]) for row in used))
-    penalised = {}
-    for x in COMPARED:
-        used = [row for row in rows if row.penalised.get(x) is not None]
-        penalised[x] = Average(x, tuple(row.task for row in used),
-                               tuple(float(v) for row in used if (v := row.penalised[x]) is not None))
+        scored = [(row.task, v) for row in rows if (v := row.penalised.get(x)) is not None]
+        penalised[x] = Average(x, tuple(t for t, _ in scored), tuple(float(v) for _, v in scored))
     return Table(tuple(rows), averages, tuple(dict.fromkeys(problems)), penalised=penalised)
 
 
