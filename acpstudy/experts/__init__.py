@@ -21,7 +21,7 @@ if TYPE_CHECKING:  # what the lazy names are, for type checkers
     from .loading import load_expert
     from .recipe import Recipe, default_backend
     from .record import Expert, ExpertConfig, ExpertInfo
-    from .store import bank_dir, expert_fingerprint, get_expert, train_expert
+    from .store import bank_dir, expert_fingerprint, get_expert, shipped_expert, train_expert
     from .targets import ExpertWindow, centre_return, expert_target, expert_window, random_return, trivial_return
 
 _WHERE = {
@@ -36,6 +36,7 @@ _WHERE = {
     "bank_dir": "store",
     "expert_fingerprint": "store",
     "get_expert": "store",
+    "shipped_expert": "store",
     "train_expert": "store",
     "ExpertWindow": "targets",
     "centre_return": "targets",
@@ -62,6 +63,7 @@ __all__ = [
     "get_expert",
     "load_expert",
     "random_return",
+    "shipped_expert",
     "train_expert",
     "trivial_return",
 ]

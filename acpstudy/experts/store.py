@@ -35,7 +35,7 @@ from .record import ACTOR_FILE, META_FILE, Expert, ExpertConfig, ExpertInfo
 from .targets import ExpertWindow, expert_window, trivial_return
 from .training import SearchSettings, train_in_window
 
-__all__ = ["bank_dir", "expert_fingerprint", "get_expert", "train_expert"]
+__all__ = ["bank_dir", "expert_fingerprint", "get_expert", "shipped_expert", "train_expert"]
 
 log = logging.getLogger(__name__)
 
@@ -156,6 +156,11 @@ def _from_bank(task: TaskSpec, fingerprint: str) -> Expert | None:
     return load_expert(folder / ACTOR_FILE, task, info=ExpertInfo.from_dict({**meta, "source": f"bank:{folder}"}))
 
 
+def shipped_expert(task: TaskSpec, config: ExpertConfig | None = None) -> Expert | None:
+    """The bank's expert for ``(task, config)`` if its recipe fingerprint matches, else None."""
+    return _from_bank(task, expert_fingerprint(task, config or ExpertConfig()))
+
+
 def _check_hash(path: Path, meta: dict[str, Any]) -> None:
     want = meta.get("file_sha256")
     if want and hashlib.sha256(path.read_bytes()).hexdigest() != want:
@@ -173,8 +178,7 @@ def get_expert(
     mid-training leaves a snapshot the next call resumes from.
     """
     config = config or ExpertConfig()
-    fingerprint = expert_fingerprint(task, config)
-    shipped = _from_bank(task, fingerprint)
+    shipped = shipped_expert(task, config)
     if shipped is not None:
         return shipped
     key = _cache_key(task, config)

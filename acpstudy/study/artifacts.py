@@ -6,6 +6,7 @@ and downloaded into the local cache under a file lock; a study's own demonstrati
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import tarfile
@@ -16,13 +17,16 @@ from typing import Any
 
 import optuna
 from filelock import FileLock
+from optuna.artifacts.exceptions import ArtifactNotFound
 
 from ..data import Trajectories, load_trajectories
-from ..errors import ConfigError
-from ..experts import Expert, get_expert, load_expert
+from ..errors import ConfigError, ExpertError
+from ..experts import Expert, get_expert, load_expert, shipped_expert
 from ..pipelines import default_cache_dir
 from ..storage import ARTIFACTS_ATTR, artifact_store, resolve_artifact_location
 from .spec import DEMOS_ATTR, EXPERT_ATTR, StudySpec
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "ensure_expert", "store_expert", "store_file_artifact", "study_artifact_location", "study_demonstrations",
@@ -101,13 +105,33 @@ def ensure_expert(
     local = cache / "study-experts" / attr["artifact_id"]
     with FileLock(str(local) + ".lock"):
         if not (local / "model.zip").is_file():
-            archive = _download(store, attr["artifact_id"], local.with_suffix(".tar.gz"))
+            try:
+                archive = _download(store, attr["artifact_id"], local.with_suffix(".tar.gz"))
+            except ArtifactNotFound:
+                return _shipped_stand_in(study, spec, attr)
             staging = Path(tempfile.mkdtemp(dir=local.parent, prefix=f".{local.name}."))
             with tarfile.open(archive) as tar:
                 tar.extractall(staging, filter="data")
             os.replace(staging, local)
             archive.unlink()
     return load_expert(local / "model.zip", task)
+
+
+def _shipped_stand_in(study: optuna.Study, spec: StudySpec, attr: dict[str, Any]) -> Expert:
+    """The study's expert when its artifact is gone (the artifact folder stays on the machine that
+    created the study, and a committed storage travels without it): the shipped expert of the
+    bank, if it is the very file the study stored (same sha256); anything else is an error."""
+    recorded = dict(attr.get("info") or {})
+    want = recorded.get("file_sha256") or ""
+    expert = shipped_expert(spec.task_spec(), spec.expert_config) if want else None
+    if expert is None or expert.info.file_sha256 != want:
+        raise ExpertError(
+            f"study {study.study_name!r}: its expert (artifact {attr['artifact_id']}) is missing from the artifact "
+            f"store and no shipped expert has its sha256 {want[:12] or '(none recorded)'}; "
+            "restore the study's artifact folder, or pass the expert file with --expert")
+    log.warning("study %s: expert artifact %s not found; using the shipped expert with the same sha256 %s",
+                study.study_name, attr["artifact_id"], want[:12])
+    return expert
 
 
 def study_demonstrations(study: optuna.Study, cache_dir: Path, store: Any) -> Trajectories | None:

@@ -428,3 +428,30 @@ def test_the_dashboard_names_the_objective_and_shows_true_values(tmp_path: Path,
     t = study.trials[0]
     assert t.user_attrs["ppo.gamma"] == pytest.approx(1 - t.params["one_minus_ppo.gamma"])
     assert t.user_attrs["ppo.n_steps"] == 2 ** t.params["log2_ppo.n_steps"]
+
+
+# -- a committed storage on another machine: its artifact folder stayed behind ---------------------
+
+
+def test_a_study_resumed_without_its_artifact_folder_uses_the_same_shipped_expert(
+    tmp_path: Path, quick_spec, cache_dir: Path, ip_expert
+) -> None:
+    import shutil
+
+    from acpstudy.errors import ExpertError
+    from acpstudy.study import ensure_expert
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    spec = quick_spec()
+    study, _ = create_study("moved", spec, storage_url=url, cache_dir=cache_dir)
+    recorded = study.user_attrs[EXPERT_ATTR]
+    assert recorded["info"]["source"].startswith("bank:")  # the shipped InvertedPendulum expert
+    shutil.rmtree(tmp_path / "s-artifacts")  # what a fresh clone of a committed storage looks like
+    fresh_cache = tmp_path / "fresh-cache"
+    expert = ensure_expert(study, spec, cache_dir=fresh_cache)
+    assert expert.info.file_sha256 == recorded["info"]["file_sha256"] == ip_expert.info.file_sha256
+    # an expert the bank does not hold (another sha256) is a one-line error, never another expert
+    study.set_user_attr(EXPERT_ATTR, {**recorded, "info": {**recorded["info"], "file_sha256": "0" * 64}})
+    with pytest.raises(ExpertError, match="is missing from the artifact store and no shipped expert") as err:
+        ensure_expert(study, spec, cache_dir=fresh_cache)
+    assert "\n" not in str(err.value)
