@@ -181,3 +181,42 @@ def test_the_seed_record_keeps_the_critics_held_out_fit() -> None:
     assert record.critic_heldout_ev == 0.5679
     assert SeedResult.from_dict(record.to_dict()) == record
     assert seed_result(_result(400, True), 10_000).critic_heldout_ev is None  # AP: no critic pretrained
+
+
+def test_a_retried_trial_keeps_the_seeds_its_failed_run_finished(ip_task: TaskSpec, ip_expert: Expert,
+                                                                 cache_dir: Path) -> None:
+    from acpstudy.study.retry import RetryStaleTrial
+
+    ran: list[int] = []
+
+    class StopsOnce(Objective):
+        """A worker stopped during seed 1 of its first trial (as a session's end stops one)."""
+
+        def _run_seed(self, trial: optuna.Trial, config, index: int):  # type: ignore[no-untyped-def]
+            ran.append(config.seed)
+            if trial.number == 0 and index == 1:
+                raise RuntimeError("the worker was stopped")
+            return super()._run_seed(trial, config, index)
+
+    base = _objective(ip_task, ip_expert, cache_dir)
+    objective = StopsOnce(**{f: getattr(base, f) for f in base.__dataclass_fields__})
+    objective.seeds = (0, 1, 2)
+    study = optuna.create_study()
+    study.optimize(objective, n_trials=1, catch=(RuntimeError,))
+    failed = study.trials[0]
+    assert failed.state == optuna.trial.TrialState.FAIL and [s["seed"] for s in failed.user_attrs["per_seed"]] == [0]
+    RetryStaleTrial(max_retry=3)(study, failed, reason="stopped")
+    ran.clear()
+    study.optimize(objective, n_trials=1)
+    retry = study.trials[1]
+    assert retry.state == optuna.trial.TrialState.COMPLETE and ran == [1, 2]  # seed 0 is not run again
+    assert retry.user_attrs["per_seed"][0] == failed.user_attrs["per_seed"][0]
+    assert [s["seed"] for s in retry.user_attrs["per_seed"]] == [0, 1, 2] and len(retry.user_attrs["curves"]) == 3
+    assert retry.value == pytest.approx(sum(s["value"] for s in retry.user_attrs["per_seed"]) / 3)
+    assert retry.user_attrs["wall_seconds"] >= failed.user_attrs["wall_seconds"]
+    # a retry whose configuration differs from the failed run's (another n_exp) runs every seed
+    RetryStaleTrial(max_retry=3)(study, failed, reason="stopped")
+    ran.clear()
+    objective.space = _objective(ip_task, ip_expert, cache_dir, n_exp=200).space
+    study.optimize(objective, n_trials=1)
+    assert study.trials[2].state == optuna.trial.TrialState.COMPLETE and ran == [0, 1, 2]

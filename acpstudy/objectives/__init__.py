@@ -2,6 +2,7 @@
 
 from .objective import (
     RESULT_ATTRS,
+    RESUMED_ATTR,
     VALUE_RULE,
     Objective,
     penalised_n_tot,
@@ -15,6 +16,7 @@ __all__ = [
     "GROUPS",
     "METHOD_GROUPS",
     "RESULT_ATTRS",
+    "RESUMED_ATTR",
     "VALUE_RULE",
     "Dimension",
     "Objective",

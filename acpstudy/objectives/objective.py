@@ -16,6 +16,7 @@ pruners then cut hopeless trials; a pruned trial keeps the per-seed results it h
 
 from __future__ import annotations
 
+import json
 import logging
 import statistics
 import tempfile
@@ -37,7 +38,7 @@ from ..records import SeedCurve, SeedResult, TrialRecord
 from ..tasks import TaskSpec
 from .spaces import SearchSpace
 
-__all__ = ["RESULT_ATTRS", "Objective", "penalised_n_tot", "reached_within_budget", "trial_step"]
+__all__ = ["RESULT_ATTRS", "RESUMED_ATTR", "Objective", "penalised_n_tot", "reached_within_budget", "trial_step"]
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +50,10 @@ RESULT_ATTRS = frozenset({
     "params", "seeds", "provenance", "worker", "config", "per_seed", "curves", "wall_seconds", "value_rule",
     "n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached", "n_reached", "final_return", "artifacts", "failure",
 })
+
+#: The user attribute of a retried trial with the seeds its failed run finished
+#: (:func:`acpstudy.study.retry.carried_seeds`): the retry runs only the seeds still missing.
+RESUMED_ATTR = "resumed"
 
 
 def reached_within_budget(result: PipelineResult, budget: int) -> bool:
@@ -148,11 +153,15 @@ class Objective:
         per_seed: list[SeedResult] = []
         curves: list[SeedCurve] = []
         start = time.perf_counter()
-        self._record(trial, per_seed, curves, start)  # a retried trial starts from a clean slate
         try:
             config = self.config_for(params, self.seeds[0])
-            trial.set_user_attr("config", {k: v for k, v in config.to_dict().items() if k != "seed"})
+            described = {k: v for k, v in config.to_dict().items() if k != "seed"}
+            trial.set_user_attr("config", described)
+            start -= self._carry_over(trial, described, per_seed, curves)
+            self._record(trial, per_seed, curves, start)  # a retried trial starts from what it keeps
             for i, seed in enumerate(self.seeds):
+                if i < len(per_seed):
+                    continue
                 result = self._run_seed(trial, replace(config, seed=seed), i)
                 per_seed.append(seed_result(result, self.budget))
                 curves.append(seed_curve(result))
@@ -167,6 +176,36 @@ class Objective:
             trial.set_user_attr("failure", "interrupted (SIGINT/SIGTERM): the worker stopped")
             raise
         return statistics.fmean(float(s.value) for s in per_seed if s.value is not None)
+
+    def _carry_over(self, trial: optuna.Trial, config: dict[str, Any], per_seed: list[SeedResult],
+                    curves: list[SeedCurve]) -> float:
+        """Fill ``per_seed`` and ``curves`` with the seeds a failed run of this trial finished
+        (:data:`RESUMED_ATTR`), in the study's seed order and only under the same configuration;
+        returns the compute time they took."""
+        carried = trial.user_attrs.get(RESUMED_ATTR)
+        if not isinstance(carried, dict):
+            return 0.0
+        if json.loads(json.dumps(config)) != carried.get("config"):
+            log.warning("trial %d: the seeds of trial %s ran another configuration; running all seeds again",
+                        trial.number, carried.get("from_trial"))
+            return 0.0
+        by_seed = {int(s["seed"]): (SeedResult.from_dict(s), SeedCurve.from_dict(c))
+                   for s, c in zip(carried.get("per_seed", []), carried.get("curves", []))}
+        for seed in self.seeds:
+            if seed not in by_seed:
+                break
+            per_seed.append(by_seed[seed][0])
+            curves.append(by_seed[seed][1])
+        if per_seed:
+            kept = {f"seed{s.seed}/" for s in per_seed}
+            artifacts = {k: v for k, v in dict(carried.get("artifacts", {})).items()
+                         if any(k.startswith(p) for p in kept)}
+            if artifacts:
+                trial.set_user_attr("artifacts", artifacts)
+            log.info("trial %d keeps seed(s) %s of trial %s", trial.number, ", ".join(str(s.seed) for s in per_seed),
+                     carried.get("from_trial"))
+            return float(carried.get("wall_seconds", 0.0))
+        return 0.0
 
     def _run_seed(self, trial: optuna.Trial, config: PipelineConfig, index: int) -> PipelineResult:
         target = config.task.target_return

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import logging
 import warnings
+from typing import Any
 
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
-from ..objectives import RESULT_ATTRS
+from ..objectives import RESULT_ATTRS, RESUMED_ATTR
 
-__all__ = ["RetryStaleTrial", "fail_stale_trials"]
+__all__ = ["RetryStaleTrial", "carried_seeds", "fail_stale_trials"]
 
 log = logging.getLogger(__name__)
 
@@ -21,6 +22,28 @@ def fail_stale_trials(study: optuna.Study) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         optuna.storages.fail_stale_trials(study)
+
+
+def carried_seeds(trial: FrozenTrial) -> dict[str, Any] | None:
+    """What a failed trial's retry keeps of it: the seeds that finished (their results, curves,
+    artifacts and compute time) with the pipeline configuration they ran, or None if no seed did.
+
+    The objective reuses them only under the same configuration (:attr:`Objective.__call__`), so a
+    retry never mixes seeds of two configurations; a seed in flight is run again.
+    """
+    per_seed, curves, config = (trial.user_attrs.get(k) for k in ("per_seed", "curves", "config"))
+    if not per_seed or not isinstance(per_seed, list) or not isinstance(curves, list) or config is None:
+        return None
+    artifacts = trial.user_attrs.get("artifacts", {})
+    seeds = {f"seed{s.get('seed')}/" for s in per_seed if isinstance(s, dict)}
+    return {
+        "from_trial": trial.number,
+        "config": config,
+        "per_seed": per_seed,
+        "curves": curves[: len(per_seed)],
+        "artifacts": {k: v for k, v in artifacts.items() if any(k.startswith(p) for p in seeds)},
+        "wall_seconds": float(trial.user_attrs.get("wall_seconds", 0.0)),
+    }
 
 
 class RetryStaleTrial:
@@ -45,11 +68,16 @@ class RetryStaleTrial:
                         trial.number, study.study_name, why, self.max_retry)
             return
         user_attrs = {k: v for k, v in trial.user_attrs.items() if k not in RESULT_ATTRS}
+        carried = carried_seeds(trial)
+        if carried is not None:
+            user_attrs[RESUMED_ATTR] = carried
         system_attrs = {"failed_trial": original, "retry_history": history}
         if "fixed_params" in trial.system_attrs:
             system_attrs["fixed_params"] = trial.system_attrs["fixed_params"]
         study.add_trial(optuna.create_trial(state=TrialState.WAITING, params=trial.params,
                                             distributions=trial.distributions, user_attrs=user_attrs,
                                             system_attrs=system_attrs))
-        log.warning("trial %d of %s marked FAIL and re-enqueued (retry %d of %s): %s", trial.number, study.study_name,
-                    len(history), self.max_retry if self.max_retry is not None else "unlimited", why)
+        kept = "" if carried is None else f"; it keeps the {len(carried['per_seed'])} seed(s) that finished"
+        log.warning("trial %d of %s marked FAIL and re-enqueued (retry %d of %s): %s%s", trial.number,
+                    study.study_name, len(history), self.max_retry if self.max_retry is not None else "unlimited",
+                    why, kept)
