@@ -30,10 +30,13 @@ BACKENDS = ("sb3", "sbx")
 
 def _limit_xla_threads() -> None:
     # One thread per worker process, as torch (DESIGN.md): XLA's CPU client spreads work over all
-    # cores otherwise. Must be set before jax is first imported.
+    # cores otherwise. Must be set before jax is first imported. The Eigen flag alone left one busy
+    # `tf_XLAEigen` thread per core beside the main one (seen on Humanoid's expert: 9 min of CPU on
+    # each against 25 min on the main thread); XLA sizes that pool from $NPROC where it is set.
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_multi_thread_eigen" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
+        os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_multi_thread_eigen=false").strip()
+    os.environ.setdefault("NPROC", "1")
 
 
 def sbx_available() -> bool:
