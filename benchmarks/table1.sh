@@ -25,7 +25,8 @@
 # np; the ablations are methods too: acp-no-ext acp-no-res), SWEEPS (tasks of the Fig. 3 sweeps over
 # n_rol and n_exp, after the default pass; default none), BUDGET (fine-tuning steps per seed of AP, PIRL, ACP; default 300000, above every n_tot of
 # the paper's Table I), NP_BUDGET (default 1000000, the paper's), WORKERS (default 1), SEARCH
-# (1: after the default pass, Optuna searches of ACP and AP with TRIALS trials each; default 0),
+# (1: after the default pass, Optuna searches of ACP and AP in studies <task>-<method>-search, so that each
+# cell holds TRIALS trials with the default pass; default 0),
 # TRIALS (default 8), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -105,8 +106,14 @@ for task in $SWEEPS; do  # Fig. 3: n_rol (ACP) and n_exp (AP, the BC policy's st
   done
 done
 [ "$SEARCH" = 1 ] || exit 0
-for task in $TASKS; do  # the searches, same trial count for the methods compared
+# The searches, same trial count for the methods compared. A study's space cannot change, so each
+# search is a study of its own, <task>-<method>-search, beside the default pass's: TRIALS - 1
+# sampled trials (the default pass is the cell's first), TPE with the median pruner; the export
+# takes the better of the two and counts the trials of both.
+SEARCH_FLAGS=(--no-default-trial --sampler tpe --pruner median)
+for task in $TASKS; do
   [[ " $shipped " == *" $task "* ]] || continue
-  study "$task" acp "$TRIALS" "$BUDGET" 3 --search "$PPO,$BC,critic.learning_rate,n_rol,tau"
-  study "$task" ap "$TRIALS" "$BUDGET" 3 --search "$PPO,$BC"
+  study "$task" acp "$((TRIALS - 1))" "$BUDGET" 3 --study "$task-acp-search" "${SEARCH_FLAGS[@]}" \
+    --search "$PPO,$BC,critic.learning_rate,n_rol,tau"
+  study "$task" ap "$((TRIALS - 1))" "$BUDGET" 3 --study "$task-ap-search" "${SEARCH_FLAGS[@]}" --search "$PPO,$BC"
 done

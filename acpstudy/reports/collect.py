@@ -175,6 +175,7 @@ def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Coll
     if not specs:
         out.problems.append(f"no acpstudy studies in {out.storage}")
     reevals = {name: spec for name, spec in specs.items() if spec.purpose == "reeval"}
+    searched: dict[tuple[str, str], int] = {}  # COMPLETE trials of every tuning study of a cell
     for name, spec in sorted(specs.items()):
         study = optuna.load_study(study_name=name, storage=storage)
         if spec.purpose == "sweep":
@@ -192,9 +193,13 @@ def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Coll
         if result is None:
             continue
         key = (spec.task, spec.method)
+        searched[key] = searched.get(key, 0) + result.trials
         old = out.results.get(key)
         if old is None or _rank(result) < _rank(old):
             out.results[key] = result
+    # A cell is the best of its tuning studies (the default pass and a search beside it, say), and
+    # its trial count is theirs together: methods are compared at the trials they were given.
+    out.results = {key: dataclasses.replace(r, trials=searched[key]) for key, r in out.results.items()}
     return out
 
 
