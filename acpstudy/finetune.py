@@ -18,24 +18,15 @@ per-parameter-group learning rate (the actor's may differ from the critic's and 
   ``normalize_advantage``, the actor's learning rate scaled and warmed up, a fixed log-std.
 * ACP with the residual architecture: the actor backbone stays frozen throughout.
 
-PIRL's convergence rule. The ACP paper: "Once the value loss converges, the actor weights are
-unfrozen. We define critic convergence as a 10% change rate in the value loss". PIRL
-(Ramrakhya et al. 2023, PIRLNav) trains the critic alone first with the actor frozen, then
-unfreezes the actor with its learning rate warmed up from zero; its published code
-(``pirlnav/utils/lr_scheduler.py``) switches phases at fixed update counts, not on a loss
-criterion. Read literally on PPO's per-update value losses, a 10% change between two updates
-happens by chance (InvertedPendulum: 0.20, 0.31, 1.2, 3.6 — noise, not convergence). So the
-criterion is applied to a moving average of ``pirl_window`` value losses and must hold for
-``pirl_patience`` consecutive updates; ``pirl_window = pirl_patience = 1`` is the literal rule.
+PIRL's convergence rule (a moving average of the value losses): :mod:`acpstudy.pirl`.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import statistics
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,10 +35,12 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
+from . import checkpoints as ckpt
 from .config import EvalConfig, GuardConfig, PPOConfig, check_fraction, check_positive_int
 from .errors import ConfigError
 from .evaluation import Evaluation, VectorEvaluator, policy_actor
 from .normalization import Normalizer
+from .pirl import value_loss_converged
 from .policies import actor_parameters, backbone_parameters, grouped_optimizer, log_std_parameters, set_trainable
 
 __all__ = [
@@ -129,6 +122,7 @@ class FineTuneResult:
     wall_seconds: float
     eval_seconds: float
     early_updates: tuple[UpdateStats, ...] = ()  #: the first EARLY_UPDATES updates
+    resumed_at: tuple[int, ...] = ()  #: training steps of the checkpoints this run resumed from
 
 
 class FineTunePPO(PPO):
@@ -156,26 +150,6 @@ class FineTunePPO(PPO):
         super().train()
         if self.after_update is not None:
             self.after_update(self)
-
-
-def value_loss_converged(losses: Sequence[float], *, threshold: float, window: int = 1, patience: int = 1) -> bool:
-    """PIRL's convergence test on the value losses of the updates so far.
-
-    The moving average over ``window`` updates must change by less than ``threshold`` (relative)
-    between consecutive updates, ``patience`` times in a row; ``window = patience = 1`` is the
-    literal rule (one pair of consecutive losses within ``threshold``).
-    """
-    if len(losses) < window + patience:
-        return False
-    last = range(len(losses) - patience - 1, len(losses))
-    averages = [statistics.fmean(losses[i - window + 1 : i + 1]) for i in last]
-    return all(_relative_change(a, b) < threshold for a, b in zip(averages, averages[1:]))
-
-
-def _relative_change(previous: float, current: float) -> float:
-    if previous == 0.0:
-        return 0.0 if current == 0.0 else math.inf
-    return abs(current - previous) / abs(previous)
 
 
 class _Schedule:
@@ -208,6 +182,27 @@ class _Schedule:
         self.reached_at: int | None = None
         self.updates = 0
         self._n_updates_before = 0
+        self.checkpointing: ckpt.Checkpointing | None = None
+        self.resumed_at: list[int] = []
+        self.wall_before = 0.0  #: seconds the runs before the last resume took
+        self.started = time.perf_counter()
+        self._saved = time.monotonic()
+
+    # Checkpoints (acpstudy.checkpoints): what a stopped run needs to continue from this schedule.
+    FIELDS = ("frozen", "n_fro", "trainable_since", "actor_updates", "next_eval", "eval_steps", "eval_seconds",
+              "value_losses", "updates", "_n_updates_before")
+
+    def save_checkpoint(self) -> None:
+        assert self.checkpointing is not None
+        self.checkpointing.save(*ckpt.capture(self))
+        self._saved = time.monotonic()
+
+    def restore(self, state: dict[str, Any], tensors: dict[str, Any]) -> None:
+        ckpt.restore(self, state, tensors, CurvePoint, UpdateStats)
+        self._apply_trainable()
+        self.model.actor_lr_factor = self.cfg.guard.actor_lr_factor(self.actor_updates + 1)
+        if self.bar is not None:
+            self.bar.update(int(self.model.num_timesteps))
 
     def evaluate(self, steps: int) -> Evaluation:
         t0 = time.perf_counter()
@@ -290,11 +285,20 @@ class _Schedule:
             log.debug("actor unfrozen after %d steps (%d updates)", steps, self.updates)
         model.actor_lr_factor = self.cfg.guard.actor_lr_factor(self.actor_updates + 1)
         if not actor_trained and steps < self.cfg.budget:
+            self._maybe_checkpoint(steps)
             return  # the actor is unchanged: nothing new to evaluate
         dense = steps - self.trainable_since <= self.cfg.eval.dense_until
         if dense or steps >= self.next_eval or steps >= self.cfg.budget:
             self.next_eval = (steps // self.cfg.eval.every + 1) * self.cfg.eval.every
             self.evaluate(steps)
+        self._maybe_checkpoint(steps)
+
+    def _maybe_checkpoint(self, steps: int) -> None:
+        c = self.checkpointing
+        if c is None or self.reached_at is not None or steps >= self.cfg.budget:
+            return
+        if time.monotonic() - self._saved >= c.every_seconds:
+            self.save_checkpoint()
 
 
 def fine_tune(
@@ -308,11 +312,14 @@ def fine_tune(
     seed: int,
     reporter: Reporter | None = None,
     progress: bool = False,
+    checkpointing: ckpt.Checkpointing | None = None,
 ) -> tuple[FineTuneResult, FineTunePPO]:
     """Fine-tune ``policy`` (its weights are copied into SB3's PPO) on ``venv`` until ``cfg.target``.
 
     ``venv`` carries the normalisation (``VecNormalize``) fine-tuning uses; evaluation normalises
     observations with its current statistics. Returns the result and the trained model.
+    With ``checkpointing``, the run saves checkpoints there and continues from one it finds
+    (:mod:`acpstudy.checkpoints`); the folder is removed once the run ends.
     """
     start = time.perf_counter()
     model = FineTunePPO(
@@ -336,17 +343,26 @@ def fine_tune(
     normalizer = Normalizer(obs_rms=obs_rms)
     bar = _progress_bar(progress, cfg.budget)
     schedule = _Schedule(model, cfg, evaluator, normalizer, reporter, bar)
+    schedule.checkpointing = checkpointing
+    saved = checkpointing.load() if checkpointing is not None and checkpointing.exists() else None
     try:
-        schedule.evaluate(0)
+        if saved is not None:
+            schedule.restore(*saved)
+        else:
+            schedule.evaluate(0)
         if schedule.reached_at is None:
-            schedule.start()
+            if saved is None:
+                schedule.start()
             model.after_update = schedule.after_update
-            model.learn(total_timesteps=cfg.budget)
+            done = int(model.num_timesteps)
+            model.learn(total_timesteps=cfg.budget - done, reset_num_timesteps=saved is None)
             if schedule.frozen:  # the frozen phase outlasted the budget
                 schedule.n_fro = int(model.num_timesteps)
     finally:
         if bar is not None:
             bar.close()
+    if checkpointing is not None:
+        checkpointing.remove()  # the run ended (a stop or a failure raises before this line)
     steps = int(model.num_timesteps)
     reached = schedule.reached_at is not None
     total = schedule.reached_at if schedule.reached_at is not None else steps
@@ -360,9 +376,10 @@ def fine_tune(
         curve=tuple(schedule.curve),
         value_losses=tuple(schedule.value_losses),
         updates=schedule.updates,
-        wall_seconds=time.perf_counter() - start,
+        wall_seconds=schedule.wall_before + time.perf_counter() - start,
         eval_seconds=schedule.eval_seconds,
         early_updates=tuple(schedule.early),
+        resumed_at=tuple(schedule.resumed_at),
     )
     return result, model
 

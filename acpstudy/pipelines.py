@@ -31,6 +31,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from .autosize import is_auto
 from .bc_cache import cached_behavioural_cloning
+from .checkpoints import CHECKPOINT_EVERY, Checkpointing, checkpoint_dir, config_key
 from .config import (
     AutoConfig,
     BCConfig,
@@ -57,7 +58,10 @@ from .seeding import stage_seeds, torch_threads
 from .stages import CriticStage, check_demonstrations, critic_stage, demonstration_stage
 from .tasks import TaskSpec
 
-__all__ = ["ROLLOUT_MODES", "Method", "PipelineConfig", "PipelineResult", "default_cache_dir", "run_pipeline"]
+__all__ = [
+    "ROLLOUT_MODES", "Method", "PipelineConfig", "PipelineResult", "default_cache_dir", "run_pipeline",
+    "seed_checkpointing",
+]
 
 log = logging.getLogger(__name__)
 
@@ -228,6 +232,8 @@ def run_pipeline(
     reporter: Reporter | None = None,
     progress: bool = False,
     output_dir: str | os.PathLike[str] | None = None,
+    checkpoints: str | os.PathLike[str] | None = None,
+    checkpoint_every: float = 300.0,
 ) -> PipelineResult:
     """Run one pipeline end to end: expert, demonstrations, pretraining, PPO fine-tuning.
 
@@ -235,6 +241,9 @@ def run_pipeline(
     called after each evaluation (Optuna pruning). ``progress`` shows progress bars.
     ``output_dir`` receives the fine-tuned model (``model.zip``), its normalisation
     (``vecnormalize.pkl``), the demonstrations (``demonstrations.npz``) and ``result.json``.
+    ``checkpoints`` (a folder) turns on mid-seed checkpoints of fine-tuning, at most every
+    ``checkpoint_every`` seconds: a stopped run of the same configuration resumes from there
+    (:mod:`acpstudy.checkpoints`; pretraining is short and seeded, so it runs again).
     """
     task, method, ppo = config.task, config.method, config.ppo_config
     seeds = stage_seeds(config.seed)
@@ -322,6 +331,7 @@ def run_pipeline(
             seed=seeds["finetune"],
             reporter=reporter,
             progress=progress,
+            checkpointing=None if checkpoints is None else seed_checkpointing(config, checkpoints, checkpoint_every),
         )
     walls["finetune"] = ft.wall_seconds - ft.eval_seconds  # training alone
     walls["evaluation"] = ft.eval_seconds
@@ -352,11 +362,20 @@ def run_pipeline(
         critic_targets=critic.targets,
         early_updates=ft.early_updates,
         auto=auto or None,
+        resumed_at=ft.resumed_at,
     )
     if output_dir is not None:
         _save_outputs(Path(output_dir), result, model, venv, demos)
     venv.close()
     return result
+
+
+def seed_checkpointing(config: PipelineConfig, root: str | os.PathLike[str],
+                       every: float = CHECKPOINT_EVERY) -> Checkpointing:
+    """Where the fine-tuning checkpoints of ``config`` (one seed) go below ``root``."""
+    described = config.to_dict()
+    return Checkpointing(checkpoint_dir(root, config.task.env_id, config.method.value, described),
+                         every_seconds=every, key=config_key(described))
 
 
 def _save_outputs(directory: Path, result: PipelineResult, model: Any, venv: Any, demos: Trajectories | None) -> None:

@@ -55,6 +55,7 @@ class SeedResult:
     t_ext: int | None = None  #: the extended step limit used (ACP)
     wall_seconds: Mapping[str, int | float] = field(default_factory=dict)  #: per stage, seconds
     critic_heldout_ev: float | None = None  #: ACP: the pretrained critic's explained variance on held-out episodes
+    resumed_at: tuple[int, ...] = ()  #: fine-tuning steps of the checkpoints the seed resumed from
 
     def __post_init__(self) -> None:
         for key in _COUNTS:
@@ -79,6 +80,7 @@ class SeedResult:
             "t_ext": self.t_ext,
             "wall_seconds": dict(self.wall_seconds),
             "critic_heldout_ev": self.critic_heldout_ev,
+            **({"resumed_at": list(self.resumed_at)} if self.resumed_at else {}),
         }
 
     @classmethod
@@ -101,6 +103,7 @@ class SeedResult:
             t_ext=None if d.get("t_ext") is None else int(d["t_ext"]),
             wall_seconds={str(k): _count(wall, k) for k in wall},
             critic_heldout_ev=None if d.get("critic_heldout_ev") is None else float(_count(d, "critic_heldout_ev")),
+            resumed_at=tuple(int(s) for s in d.get("resumed_at") or ()),
         )
 
 

@@ -48,6 +48,7 @@ class PipelineResult:
     bc_cache_hit: bool = False
     #: n_exp = auto / n_rol = auto: how each size was chosen (acpstudy.autosize.AutoReport.to_dict)
     auto: dict[str, Any] | None = None
+    resumed_at: tuple[int, ...] = ()  #: fine-tuning steps of the checkpoints the run resumed from
 
     @property
     def critic_heldout_ev(self) -> float | None:

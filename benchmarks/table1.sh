@@ -12,8 +12,10 @@
 # committed file is not modified under the runs, which would mark their provenance "-dirty"), and
 # after every study it is copied (sqlite backup, consistent) to the committed
 # benchmarks/results/reproduction/studies.db. Started again, the script copies the committed
-# storage back if the working copy is missing, and a study that holds its trials is left as it is;
-# a stopped run loses only the seed runs of the trial in flight. To keep developing in the checkout
+# storage back if the working copy is missing, and a study that holds its trials is left as it is.
+# A stopped run loses at most 5 minutes: the retry of the trial in flight keeps its finished seeds,
+# and the seed in flight resumes from its checkpoint in CHECKPOINTS (default: checkpoints/ beside
+# the committed storage, so that a fresh machine resumes it too; commit it with the storage). To keep developing in the checkout
 # while it runs, run it from a worktree pinned at a commit and checkpoint into the checkout:
 #   git worktree add /tmp/t1 HEAD && cd /tmp/t1 && BIN=/work/main/.venv/bin PYTHONPATH=/tmp/t1 \
 #     COMMITTED=/work/main/benchmarks/results/reproduction/studies.db benchmarks/table1.sh
@@ -27,7 +29,8 @@
 # the paper's Table I), NP_BUDGET (default 1000000, the paper's), WORKERS (default 1), SEARCH
 # (1: after the default pass, Optuna searches of ACP and AP in studies <task>-<method>-search, so that each
 # cell holds TRIALS trials with the default pass; default 0),
-# TRIALS (default 8), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy).
+# TRIALS (default 8), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy),
+# CHECKPOINTS (mid-seed checkpoints of fine-tuning).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PAPER="Walker2d-v5 Hopper-v5 Ant-v5 Humanoid-v5 InvertedDoublePendulum-v5 InvertedPendulum-v5 Pusher-v5 \
@@ -43,6 +46,7 @@ SWEEPS=${SWEEPS:-}
 BIN=${BIN:-.venv/bin}
 WORK=${WORK:-runs/table1.db}
 COMMITTED=${COMMITTED:-benchmarks/results/reproduction/studies.db}
+CHECKPOINTS=${CHECKPOINTS:-$(dirname "$COMMITTED")/checkpoints}
 STORAGE=sqlite:///$WORK
 # tasks whose paper NP did not reach G_tar within 1e6 steps: one NP seed
 NP_ONE_SEED="Walker2d-v5 Humanoid-v5 Pusher-v5 HalfCheetah-v5 Swimmer-v5 FetchPush-v4 FetchPickAndPlace-v4 \
@@ -77,7 +81,8 @@ study() {  # task method trials budget seeds [extra flags...]
   shift 5
   echo "== $task $method: $trials trial(s), $seeds seed(s), budget $budget ($(date -u +%FT%TZ))"
   "$BIN/acpstudy" study run --task "$task" --method "$method" --storage "$STORAGE" --workers "$WORKERS" \
-    --n-trials "$trials" --budget "$budget" --seeds "$seeds" --eval-every "$(eval_every "$task")" "$@"
+    --n-trials "$trials" --budget "$budget" --seeds "$seeds" --eval-every "$(eval_every "$task")" \
+    --checkpoints "$CHECKPOINTS" "$@"
   checkpoint
 }
 

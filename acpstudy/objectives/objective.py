@@ -28,11 +28,12 @@ from typing import Any
 
 import optuna
 
+from ..checkpoints import CHECKPOINT_EVERY
 from ..data import Trajectories
 from ..experts import Expert
 from ..methods import get_method
 from ..params import make_config
-from ..pipelines import PipelineConfig, PipelineResult, run_pipeline
+from ..pipelines import PipelineConfig, PipelineResult, run_pipeline, seed_checkpointing
 from ..provenance import collect_provenance
 from ..records import SeedCurve, SeedResult, TrialRecord
 from ..tasks import TaskSpec
@@ -104,6 +105,7 @@ def seed_result(r: PipelineResult, budget: int) -> SeedResult:
         t_ext=r.t_ext,
         wall_seconds={k: round(v, 3) for k, v in r.wall_seconds.items()},
         critic_heldout_ev=None if (ev := r.critic_heldout_ev) is None else round(ev, 4),
+        resumed_at=r.resumed_at,
     )
 
 
@@ -131,6 +133,8 @@ class Objective:
     upload: Callable[[optuna.Trial, Path], str] | None = None
     progress: bool = False
     worker: str = ""  #: recorded on each trial: which worker ran it (host:pid:index)
+    checkpoints: Path | None = None  #: mid-seed checkpoints of fine-tuning (None: none)
+    checkpoint_every: float = CHECKPOINT_EVERY  #: seconds between two checkpoints of a seed
 
     def config_for(self, params: dict[str, Any], seed: int) -> PipelineConfig:
         variant = get_method(self.method)
@@ -219,15 +223,22 @@ class Objective:
 
         with tempfile.TemporaryDirectory(prefix="acpstudy-trial-") as tmp:
             out = Path(tmp)
-            result = run_pipeline(
-                config,
-                cache_dir=self.cache_dir,
-                expert=self.expert,
-                demonstrations=self.demonstrations,
-                reporter=report,
-                progress=self.progress,
-                output_dir=out if self.upload is not None else None,
-            )
+            try:
+                result = run_pipeline(
+                    config,
+                    cache_dir=self.cache_dir,
+                    expert=self.expert,
+                    demonstrations=self.demonstrations,
+                    reporter=report,
+                    progress=self.progress,
+                    output_dir=out if self.upload is not None else None,
+                    checkpoints=self.checkpoints,
+                    checkpoint_every=self.checkpoint_every,
+                )
+            except optuna.TrialPruned:
+                if self.checkpoints is not None:  # a pruned seed is never resumed
+                    seed_checkpointing(config, self.checkpoints).remove()
+                raise
             if self.upload is not None:
                 self._upload_outputs(trial, out, config.seed)
         return result

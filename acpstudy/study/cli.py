@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..checkpoints import CHECKPOINT_EVERY
 from ..cli_args import Parser, add_pipeline_arguments, non_negative_int, pipeline_params, positive_int, quiet_optuna
 from ..errors import ConfigError
 from ..methods import METHODS
@@ -110,6 +111,16 @@ def _max_failures(args: argparse.Namespace) -> dict[str, Any]:
     return {"max_failures": args.max_failures or None}
 
 
+def _checkpoints(args: argparse.Namespace) -> dict[str, Any]:
+    """``--checkpoints DIR`` and ``--checkpoint-every SECONDS`` for the service (absent: its defaults)."""
+    out: dict[str, Any] = {}
+    if args.checkpoints is not None:
+        out["checkpoints"] = args.checkpoints
+    if args.checkpoint_every is not None:
+        out["checkpoint_every"] = args.checkpoint_every
+    return out
+
+
 def _cmd_create(args: argparse.Namespace) -> int:
     study, created = _create(args)
     verb = "created" if created else "updated" if args.update else "exists, resumed"
@@ -139,6 +150,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             artifacts=args.artifacts,
             options=_options(args),
             **_max_failures(args),
+            **_checkpoints(args),
         )
     except KeyboardInterrupt as exc:  # a user's stop (ctrl-C, SIGTERM): the workers re-enqueued their trials
         print(format_status(study_status(name, _storage(args))))
@@ -199,6 +211,7 @@ def _cmd_worker(args: argparse.Namespace) -> int:
         options=_options(args),
         worker_index=args.worker_index,
         **_max_failures(args),
+        **_checkpoints(args),
     )
     return 130 if report.interrupted else 0
 
@@ -228,6 +241,11 @@ def _add_worker_options(p: argparse.ArgumentParser) -> None:
         metavar="K",
         help="a worker stops with an error after K failed trials in a row (0: never; default: 3)",
     )
+    p.add_argument("--checkpoints", metavar="DIR",
+                   help="mid-seed checkpoints of fine-tuning, so that a stopped seed resumes where it was "
+                        "(default: checkpoints/ in the study's artifact folder, or the cache for s3://)")
+    p.add_argument("--checkpoint-every", type=non_negative_int, metavar="SECONDS",
+                   help=f"seconds between checkpoints of a seed (0: none; default: {CHECKPOINT_EVERY})")
 
 
 def _add_spec_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from optuna.trial import TrialState
 
+from ..checkpoints import CHECKPOINT_EVERY
 from ..storage import StorageOptions
 from ..storage.queries import trial_counts
 from .service import load_study
@@ -34,6 +35,8 @@ def worker_command(
     worker_index: int,
     options: StorageOptions,
     max_failures: int | None = MAX_FAILURES,
+    checkpoints: str | None = None,
+    checkpoint_every: int = CHECKPOINT_EVERY,
 ) -> list[str]:
     """The exact ``acpstudy worker`` command line a local (or container) worker runs."""
     cmd = [
@@ -60,6 +63,10 @@ def worker_command(
         cmd += ["--artifacts", artifacts]
     if max_failures != MAX_FAILURES:
         cmd += ["--max-failures", str(max_failures or 0)]
+    if checkpoints is not None:
+        cmd += ["--checkpoints", checkpoints]
+    if checkpoint_every != CHECKPOINT_EVERY:
+        cmd += ["--checkpoint-every", str(checkpoint_every)]
     return cmd
 
 
@@ -74,6 +81,8 @@ def run_workers(
     options: StorageOptions | None = None,
     progress: bool = True,
     max_failures: int | None = MAX_FAILURES,
+    checkpoints: str | None = None,
+    checkpoint_every: int = CHECKPOINT_EVERY,
 ) -> list[int]:
     """Spawn ``n_workers`` local worker processes and wait; returns their exit codes.
 
@@ -106,7 +115,8 @@ def run_workers(
         try:
             for i in range(n_workers):
                 cmd = worker_command(study_name, storage_url, n_trials=n_trials, cache_dir=cache_dir,
-                                     artifacts=artifacts, worker_index=i, options=options, max_failures=max_failures)
+                                     artifacts=artifacts, worker_index=i, options=options, max_failures=max_failures,
+                                     checkpoints=checkpoints, checkpoint_every=checkpoint_every)
                 procs.append(subprocess.Popen(cmd, env=env))
             if progress and total is not None and sys.stderr.isatty():
                 from tqdm.auto import tqdm

@@ -21,6 +21,7 @@ import optuna
 from optuna.storages import BaseStorage
 from optuna.trial import FrozenTrial, TrialState
 
+from ..checkpoints import CHECKPOINT_EVERY
 from ..errors import StudyError
 from ..methods import NP
 from ..objectives import Objective
@@ -69,6 +70,14 @@ class _WorkerStudy(optuna.Study):
         return trial_id
 
 
+def _checkpoint_root(given: str | os.PathLike[str] | None, artifacts: str, cache: Path, study: str) -> Path:
+    if given is not None:
+        return Path(given)
+    if "://" not in artifacts:  # a local (or shared) artifact folder: beside the study's artifacts
+        return Path(artifacts) / "checkpoints"
+    return cache / "checkpoints" / study
+
+
 @dataclass(frozen=True)
 class WorkerReport:
     trials: int  #: trials this worker ran to an end (any state)
@@ -87,6 +96,8 @@ def run_worker(
     poll_seconds: float = 2.0,
     max_failures: int | None = MAX_FAILURES,
     sampler_seed: int | None = None,
+    checkpoints: str | os.PathLike[str] | None = None,
+    checkpoint_every: int = CHECKPOINT_EVERY,
 ) -> WorkerReport:
     """Work on the study until it holds ``n_trials`` finished trials (None: the grid size or forever).
 
@@ -96,7 +107,10 @@ def run_worker(
 
     ``sampler_seed`` seeds this worker's sampler (None: drawn from the study name, worker index,
     process id and clock, so that concurrent workers sample apart); every trial records it as its
-    ``sampler_seed`` user attribute. Optuna's own INFO lines are the caller's to silence (the CLI
+    ``sampler_seed`` user attribute. Every ``checkpoint_every`` seconds (0: never) the seed in
+    flight saves a checkpoint below ``checkpoints`` (default: ``checkpoints/`` in the study's
+    artifact folder, or in the cache when that is not a local folder), and a retried trial's seed
+    resumes from it (:mod:`acpstudy.checkpoints`). Optuna's own INFO lines are the caller's to silence (the CLI
     does: :func:`acpstudy.cli_args.quiet_optuna`); this worker logs one line per trial itself.
     """
     options = options or StorageOptions()
@@ -132,6 +146,8 @@ def run_worker(
         demonstrations=demos,
         upload=upload,
         worker=f"{platform.node()}:{os.getpid()}:{worker_index}",
+        checkpoints=_checkpoint_root(checkpoints, location, cache, study.study_name) if checkpoint_every else None,
+        checkpoint_every=float(checkpoint_every),
     )
     ran = 0
     current: list[int] = []  # the number of the trial this worker runs (or last ran)
