@@ -3,8 +3,9 @@
 PPO experts train on Stable-Baselines3 (the PPO of the zoo, :func:`acpstudy.zoo.ppo_config`).
 The zoo's off-policy experts (SAC, TD3, TQC, with HER for the Fetch tasks) train on SBX, the JAX
 implementations of the same algorithms by the SB3 authors, where it is installed: on this
-machine SBX's TQC runs 5.3x faster than sb3-contrib's on Hopper-v5
-(``benchmarks/results/expert_speed.json``). ``backend="sb3"`` keeps sb3-contrib / SB3.
+machine SBX trains them 1.4-2.3x faster than sb3-contrib / SB3 (TQC x2.32 on Hopper-v5, side by
+side on a quiet machine; ``benchmarks/results/expert_speed.json``). ``backend="sb3"`` keeps
+sb3-contrib / SB3.
 """
 
 from __future__ import annotations
