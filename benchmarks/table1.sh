@@ -30,7 +30,9 @@
 # (1: after the default pass, Optuna searches of ACP and AP in studies <task>-<method>-search, so that each
 # cell holds TRIALS trials with the default pass; default 0),
 # TRIALS (default 8), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy),
-# CHECKPOINTS (mid-seed checkpoints of fine-tuning).
+# CHECKPOINTS (mid-seed checkpoints of fine-tuning), NROL_PAPER (1: after the default pass, ACP once
+# more with Table I's n_rol, in a study <task>-acp-nrolpaper; the cell is the better of the two and
+# states its 2 trials).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PAPER="Walker2d-v5 Hopper-v5 Ant-v5 Humanoid-v5 InvertedDoublePendulum-v5 InvertedPendulum-v5 Pusher-v5 \
@@ -43,6 +45,7 @@ WORKERS=${WORKERS:-1}
 SEARCH=${SEARCH:-0}
 TRIALS=${TRIALS:-8}
 SWEEPS=${SWEEPS:-}
+NROL_PAPER=${NROL_PAPER:-0}
 BIN=${BIN:-.venv/bin}
 WORK=${WORK:-runs/table1.db}
 COMMITTED=${COMMITTED:-benchmarks/results/reproduction/studies.db}
@@ -101,6 +104,14 @@ for task in $TASKS; do
     fi
   done
 done
+if [ "$NROL_PAPER" = 1 ]; then  # ACP once more with Table I's own n_rol (the default pass rolls out 1,000 steps)
+  for task in $TASKS; do
+    [[ " $shipped " == *" $task "* ]] || continue
+    n_rol=$("$BIN/python" -c 'import sys; from acpstudy.tasks import paper_table
+print(int(paper_table()[sys.argv[1].rsplit("-v", 1)[0]]["acp_rol"]))' "$task")
+    study "$task" acp 1 "$BUDGET" 3 --study "$task-acp-nrolpaper" --fix "n_rol=$n_rol"
+  done
+fi
 for task in $SWEEPS; do  # Fig. 3: n_rol (ACP) and n_exp (AP, the BC policy's step-0 return) on the grids
   [[ " $shipped " == *" $task "* ]] || continue
   for over in n_rol n_exp; do
