@@ -108,6 +108,39 @@ def test_a_killed_training_resumes_from_its_snapshot(tmp_path: Path) -> None:
     assert [h["step"] for h in info.history[: len(state["history"])]] == [h["step"] for h in state["history"]]
 
 
+@pytest.mark.slow  # a real expert training, stopped and resumed (about 30 s here)
+def test_a_stopped_training_writes_a_snapshot_where_it_stopped(tmp_path: Path) -> None:
+    """SIGTERM (a session's end, `kill`) mid-training: a snapshot at that step, not the last periodic one."""
+    snapshots = tmp_path / "snap"
+    script = textwrap.dedent(f"""
+        import logging
+        logging.basicConfig(level=logging.INFO)
+        from acpstudy.experts import ExpertConfig, train_expert
+        from acpstudy.tasks import get_task
+        train_expert(get_task("{IP}"), ExpertConfig(seed=0, snapshot_every=10**9, eval_episodes=10),
+                     snapshot_dir={str(snapshots)!r}, progress=True)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    assert proc.stderr is not None
+    deadline, evaluations = time.monotonic() + 240, 0
+    while time.monotonic() < deadline and evaluations < 2:  # two evaluations in: well past the start
+        line = proc.stderr.readline()
+        if not line:
+            break
+        evaluations += "(normalised" in line
+    assert evaluations == 2 and proc.poll() is None, "the training ended before it could be stopped"
+    assert not (snapshots / "state.json").exists()  # no periodic snapshot so far (snapshot_every is huge)
+    os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode != 0 and "snapshot written at step" in err, err
+    state = read_disk_snapshot(snapshots)
+    assert state is not None and state["steps"] > 0 and len(state["history"]) >= 2
+    expert = train_expert(get_task(IP), ExpertConfig(seed=0, snapshot_every=10**9, eval_episodes=10),
+                          snapshot_dir=snapshots)
+    assert expert.info.resumed_from == [state["steps"]] and expert.info.in_window
+
+
 def test_a_damaged_snapshot_is_an_error_and_is_kept(tmp_path: Path) -> None:
     snapshots = tmp_path / "snap"
     snapshots.mkdir()

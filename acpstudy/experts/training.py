@@ -12,6 +12,10 @@ point where SB3 and SBX models hold no half-done work:
 * above it: step back to the last snapshot below and go on with evaluations twice as dense (the
   random streams are not restored, so the path differs). Each jump past is recorded.
 
+A stop (SIGINT, SIGTERM) of a run with snapshots finishes the current environment step, writes a
+disk snapshot there (a PPO expert's half-collected rollout is dropped) and raises
+KeyboardInterrupt; the same command resumes from it, so a stop loses nothing but that rollout.
+
 If the budget (path steps) runs out, or three budgets of steps are spent, without an actor in
 the window, :class:`~acpstudy.errors.ExpertError` says so with the returns seen: a too-good (or
 too-weak) expert is never handed to the pipelines.
@@ -19,10 +23,13 @@ too-weak) expert is never handed to the pipelines.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -123,6 +130,7 @@ class _Run:
         self._t0 = time.perf_counter()
         self.wall_before = 0.0
         self._last_disk = (0, time.perf_counter())
+        self.stop_signal = ""  #: set by SIGINT/SIGTERM: stop after this step and write a snapshot
 
     # -- building --------------------------------------------------------------------------
 
@@ -189,7 +197,7 @@ class _Run:
 
     def after_step(self) -> bool:
         self.state["spent"] += self.model.n_envs
-        if self.accepted is not None:
+        if self.accepted is not None or self.stop_signal:
             return False
         if self.state["spent"] >= self.settings.spend_factor * self.recipe.budget:
             self.stop_reason = f"spent {self.state['spent']:,} steps ({self.settings.spend_factor:g} budgets)"
@@ -247,6 +255,14 @@ class _Run:
         self._last_disk = (steps, time.perf_counter())
         self._say(f"snapshot written at step {steps:,}")
 
+    def write_stop_snapshot(self) -> None:
+        """The snapshot of a stopped run, at the step it stopped (not at its last evaluation)."""
+        assert self.snapshot_dir is not None
+        steps = int(self.model.num_timesteps)
+        self.state["steps"], self.state["wall"] = steps, self.wall()
+        write_disk_snapshot(self.snapshot_dir, self.model, self.vec_normalize, self.state)
+        self._say(f"stopped by {self.stop_signal}: snapshot written at step {steps:,}; the same command resumes")
+
     def wall(self) -> float:
         """Wall time of the search so far, over all resumed runs."""
         return self.wall_before + time.perf_counter() - self._t0
@@ -254,6 +270,29 @@ class _Run:
     def close(self) -> None:
         self.quick.close()
         self.final_ev.close()
+
+
+@contextlib.contextmanager
+def _stops_write_a_snapshot(run: _Run) -> Iterator[None]:
+    """SIGINT/SIGTERM during a training with snapshots: finish the current step, write a snapshot
+    there, then stop (KeyboardInterrupt), instead of losing the steps since the last periodic
+    snapshot (up to ``snapshot_seconds``). A second signal stops at once."""
+    if run.snapshot_dir is None or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: Any) -> None:
+        if run.stop_signal:
+            raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+        run.stop_signal = signal.Signals(signum).name
+        log.warning("expert %s: %s: writing a snapshot after this step", run.task.env_id, run.stop_signal)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def train_in_window(
@@ -271,10 +310,14 @@ def train_in_window(
     run = _Run(task, recipe, window, settings, seed=seed, snapshot_dir=snapshot_dir, progress=progress,
                fingerprint=fingerprint)
     try:
-        run.build()
-        remaining = recipe.budget - int(run.model.num_timesteps)
-        if remaining > 0:
-            run.model.learn(total_timesteps=remaining, callback=_WindowSearch(run), reset_num_timesteps=False)
+        with _stops_write_a_snapshot(run):
+            run.build()
+            remaining = recipe.budget - int(run.model.num_timesteps)
+            if remaining > 0:
+                run.model.learn(total_timesteps=remaining, callback=_WindowSearch(run), reset_num_timesteps=False)
+            if run.stop_signal and run.accepted is None:
+                run.write_stop_snapshot()
+                raise KeyboardInterrupt(f"signal {run.stop_signal}")
     finally:
         run.close()
     st = run.state
