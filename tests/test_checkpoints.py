@@ -61,7 +61,8 @@ def test_a_stopped_seed_resumes_where_its_checkpoint_was(ip_task: TaskSpec, tmp_
 
 def test_weights_adam_state_and_counters_are_restored_exactly(ip_task: TaskSpec, tmp_path: Path, cache_dir: Path,
                                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    config = _config(ip_task)
+    # normalised observations and rewards: VecNormalize's running statistics move during fine-tuning
+    config = _config(ip_task, **{"ppo.normalize_obs": True, "ppo.normalize_reward": True})
     c = _stopped_run(config, tmp_path, cache_dir)
     state, tensors = c.load()
     seen: dict[str, object] = {}
@@ -70,7 +71,8 @@ def test_weights_adam_state_and_counters_are_restored_exactly(ip_task: TaskSpec,
         seen.update(policy=self.policy.state_dict(), optimizer=self.policy.optimizer.state_dict(),
                     total=total_timesteps, steps=self.num_timesteps, updates=self._n_updates,
                     reset=kwargs.get("reset_num_timesteps"),
-                    rng=th.get_rng_state())
+                    rng=th.get_rng_state(), obs_rms=self.get_vec_normalize_env().obs_rms,  # type: ignore[union-attr]
+                    ret_rms=self.get_vec_normalize_env().ret_rms)  # type: ignore[union-attr]
         raise Stop("inspected")
 
     monkeypatch.setattr(FineTunePPO, "learn", learn)
@@ -85,6 +87,9 @@ def test_weights_adam_state_and_counters_are_restored_exactly(ip_task: TaskSpec,
     assert th.equal(seen["rng"], tensors["torch_random"])  # type: ignore[arg-type]
     assert seen["steps"] == state["steps"] and seen["updates"] == state["n_updates"] > 0
     assert seen["total"] == BUDGET - state["steps"] and seen["reset"] is False  # the rest of the budget, not all of it
+    obs, ret = seen["obs_rms"], seen["ret_rms"]
+    assert obs.count == state["obs_rms"]["count"] > 400 and obs.mean.tolist() == state["obs_rms"]["mean"]  # type: ignore[attr-defined]
+    assert obs.var.tolist() == state["obs_rms"]["var"] and ret.var.tolist() == state["ret_rms"]["var"]  # type: ignore[attr-defined]
 
 
 def test_another_configuration_has_its_own_checkpoints(ip_task: TaskSpec, tmp_path: Path) -> None:
