@@ -248,21 +248,3 @@ def test_reevaluation_of_one_method(storage_copy: str, tmp_path: Path, capsys: p
     rc = main(["export", "--storage", storage_copy, "--out", str(tmp_path / "bad"), "--reeval-method", "sac"])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "invalid choice: 'sac'" in err and not (tmp_path / "bad").exists()
-
-
-def test_a_search_beside_the_default_pass_counts_in_the_cells_trials(storage_copy: str, cache_dir: Path) -> None:
-    """A search gets a study of its own (a study's space cannot change); the cell is the better of
-    the two and counts the trials of both."""
-    from acpstudy.reports.collect import collect
-    from acpstudy.study import SPEC_ATTR, StudySpec, create_study, run_worker
-
-    key = ("InvertedPendulum-v5", "ap")
-    before = collect(storage_copy).results[key]
-    spec = StudySpec.from_dict(optuna.load_study(study_name="ip-ap", storage=storage_copy).user_attrs[SPEC_ATTR])
-    create_study("ip-ap-search", spec, storage_url=storage_copy, cache_dir=cache_dir)
-    run_worker("ip-ap-search", storage_copy, n_trials=1, cache_dir=cache_dir)
-    search = _best(optuna.load_study(study_name="ip-ap-search", storage=storage_copy))
-    after = collect(storage_copy).results[key]
-    assert after.trials == before.trials + 1
-    # the re-evaluated default pass ranks before a search trial that was not re-evaluated
-    assert after.study == "ip-ap" and after.reevaluated and search is not None

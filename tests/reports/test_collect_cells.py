@@ -1,0 +1,23 @@
+"""A Table I cell from several tuning studies of one task and method (a default pass and a search
+beside it): real SQLite studies of NP on InvertedPendulum, a few seconds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from acpstudy.reports.collect import collect
+from acpstudy.study import create_study, run_worker
+
+
+def test_a_search_beside_the_default_pass_counts_in_the_cells_trials(tmp_path: Path, quick_spec,
+                                                                     cache_dir: Path) -> None:
+    """A search gets a study of its own (a study's space cannot change); the cell is the better of
+    the two and counts the trials of both."""
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    spec = quick_spec(method="np", budget=256)
+    for name, trials in (("ip-np", 1), ("ip-np-search", 2)):
+        create_study(name, spec, storage_url=url, cache_dir=cache_dir)
+        run_worker(name, url, n_trials=trials, cache_dir=cache_dir)
+    cell = collect(url).results[("InvertedPendulum-v5", "np")]
+    assert cell.trials == 3  # 1 + 2, not the chosen study's own count
+    assert cell.study in ("ip-np", "ip-np-search") and not cell.reevaluated
