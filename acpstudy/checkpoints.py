@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 
 STATE_FILE = "state.json"
 FORMAT = 1
+_FILE_MODE = 0o644  #: rw-r--r--, not mkstemp's 0600: workers of other users read a shared folder
 #: Default seconds between two checkpoints of a seed: a stop loses at most this much fine-tuning.
 CHECKPOINT_EVERY = 300
 
@@ -92,6 +93,7 @@ class Checkpointing:
         fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=".policy.", suffix=".tmp")
         os.close(fd)
         try:
+            os.chmod(tmp, _FILE_MODE)  # mkstemp's 0600 would hide it from a worker of another user
             th.save(tensors, tmp)
             digest = hashlib.sha256(Path(tmp).read_bytes()).hexdigest()
             os.replace(tmp, self.directory / name)
@@ -99,6 +101,7 @@ class Checkpointing:
             Path(tmp).unlink(missing_ok=True)
         record = {**state, "format": FORMAT, "key": self.key, "tensors": name, "tensors_sha256": digest}
         fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=".state.", suffix=".tmp")
+        os.chmod(tmp, _FILE_MODE)
         with os.fdopen(fd, "w") as f:
             json.dump(record, f)
         os.replace(tmp, self.directory / STATE_FILE)

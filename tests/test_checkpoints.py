@@ -52,6 +52,7 @@ def test_a_stopped_seed_resumes_where_its_checkpoint_was(ip_task: TaskSpec, tmp_
     state, _ = c.load()
     saved = int(state["steps"])
     assert 0 < saved < 512 and [p["steps"] for p in state["curve"]] == [0, 256]  # the last update before the stop
+    assert all(f.stat().st_mode & 0o044 for f in c.directory.iterdir())  # readable like any new file, not 0600
     result = run_pipeline(config, cache_dir=cache_dir, checkpoints=tmp_path, checkpoint_every=0)
     steps = [p.steps for p in result.curve]
     assert steps == sorted(set(steps)) and steps[:2] == [0, 256] and steps[-1] >= BUDGET  # continued, no repeats
