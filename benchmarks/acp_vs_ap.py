@@ -16,7 +16,7 @@ A reduction is the strict one where both methods reached G_tar on every seed, el
 one (every seed counted, a miss at its budget), marked "pen.".
 
     .venv/bin/python benchmarks/acp_vs_ap.py --table benchmarks/results/reproduction/table1.csv \\
-        --out benchmarks/results/reproduction/acp_vs_ap.md
+        --out benchmarks/results/reproduction/acp_vs_ap.md --figure benchmarks/results/reproduction/figures/acp-vs-ap
 """
 
 from __future__ import annotations
@@ -57,11 +57,14 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--table", type=Path, required=True, help="table1.csv of acpstudy export --paper-tasks")
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--figure", type=Path, help="also draw ACP's reduction against AP over the BC policy's "
+                   "normalised step-0 return, one point per task (PNG and PDF)")
     args = p.parse_args()
     if not args.table.is_file():
         raise SystemExit(f"acp_vs_ap: no such table: {args.table}")
     rows = {r["env"]: r for r in csv.DictReader(args.table.open())}
     experts = {e.task: e for e in bank_entries(config=ExpertConfig())}
+    points: list[tuple[str, float, float, bool, bool]] = []  # task, AP step 0, reduction, ends early, strict
     lines = ["| task | T | ends early | T_ext − T | AP step 0 | ACP step 0 | critic EV | expert | ACP vs AP |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for env_id in PAPER_TASKS:
@@ -88,6 +91,9 @@ def main() -> None:
         both = row.get("acp_reached") == "true" and row.get("ap_reached") == "true"
         red = f"{strict:.1f}%" if both and strict is not None else f"{_num(row, 'penalised_reduction_vs_ap'):.1f}% pen."
         ends = _terminates(env_id)
+        start, value = norm("ap_step0_return"), strict if both else _num(row, "penalised_reduction_vs_ap")
+        if start and value is not None:
+            points.append((task.name, float(start), value, bool(ends and ends > 0.5), both))
         lines.append(
             f"| {task.name} | {task.time_limit} | {'' if ends is None else f'{ends:.0%}'} | "
             f"{'' if t_ext is None else f'{t_ext - task.time_limit:,.0f}'} | {norm('ap_step0_return')} | "
@@ -97,6 +103,37 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
     print(text)
+    if args.figure is not None:
+        _figure(points, args.figure)
+
+
+def _figure(points: list[tuple[str, float, float, bool, bool]], out: Path) -> None:
+    """ACP's reduction against AP over where BC starts (1.0 = at G_tar): the open question at a glance."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=150)
+    for name, start, value, ends, strict in points:
+        ax.scatter([start], [value], marker="o" if ends else "s", s=40,
+                   facecolors="tab:blue" if strict else "none", edgecolors="tab:blue")
+        ax.annotate(name, (start, value), textcoords="offset points", xytext=(5, 4), fontsize=7)
+    ax.margins(x=0.2, y=0.15)
+    ax.axhline(0.0, color="0.5", lw=0.8)
+    ax.axhline(30.9, color="tab:red", lw=0.8, ls="--", label="paper's mean over 15 tasks (30.9%)")
+    ax.set(xlabel="AP's step-0 return, normalised ((R - R_trivial) / (G_tar - R_trivial); 1 = at G_tar)",
+           ylabel="ACP's reduction against AP (%)",
+           title=f"When does ACP help over AP? ({len(points)} tasks)")
+    ax.set_yscale("symlog", linthresh=100)
+    ax.text(0.01, 0.01, "circle: episodes end early (terminations); square: they run to T\n"
+            "filled: strict (all seeds reached); open: penalised", transform=ax.transAxes, fontsize=6, va="bottom")
+    ax.legend(fontsize=7, loc="upper right")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out.with_suffix(".png"))
+    fig.savefig(out.with_suffix(".pdf"))
+    plt.close(fig)
 
 
 if __name__ == "__main__":
