@@ -101,6 +101,9 @@ def add_pipeline_arguments(
     p.add_argument("--tau", type=number, help="extended step limit tolerance (default: 0.1 r_max/(1-gamma))")
     p.add_argument("--eval-every", type=positive_int, help="training steps between evaluations (default: 1000)")
     p.add_argument("--eval-episodes", type=positive_int, help="episodes per evaluation (default: 30)")
+    p.add_argument("--eval-screen", type=positive_int, metavar="K",
+                   help="screened evaluations: the other episodes run only when the first K reach "
+                        "eval.screen_at (default 0.8) of the way from the trivial return to G_tar (default: off)")
     p.add_argument("--no-extended-step-limit", action="store_true", help="ACP ablation: roll out only to T")
     p.add_argument("--no-residual", action="store_true", help="ACP ablation: plain MLP actor, nothing frozen")
     p.add_argument("--expert-seed", type=non_negative_int, help="seed of the expert (default: 0)")
@@ -127,6 +130,7 @@ def pipeline_params(args: argparse.Namespace) -> dict[str, Any]:
         ("tau", "tau"),
         ("eval_every", "eval.every"),
         ("eval_episodes", "eval.episodes"),
+        ("eval_screen", "eval.screen"),
         ("expert_seed", "expert.seed"),
         ("expert_budget", "expert.budget"),
     ):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any, Literal, TypeVar
 
 from torch import nn
@@ -295,11 +295,29 @@ class EvalConfig:
     episodes: int = 30
     deterministic: bool = True
     dense_until: int = 1000  #: 0: no dense phase
+    #: Screened evaluations (0: off): the first ``screen`` episodes run first, and the other
+    #: ``episodes - screen`` only if their mean reaches the normalised return ``screen_at``,
+    #: ``(R - R_0) / (G_tar - R_0)`` with R_0 the task's trivial return. The step-0 evaluation and
+    #: the last one always run in full, and G_tar is only ever judged on all ``episodes``.
+    screen: int = 0
+    screen_at: float = 0.8
 
     def __post_init__(self) -> None:
         check_positive_int("eval.every", self.every)
         check_positive_int("eval.episodes", self.episodes)
         check_positive_int("eval.dense_until", self.dense_until, minimum=0)
+        check_positive_int("eval.screen", self.screen, minimum=0)
+        if self.screen >= self.episodes:
+            raise ConfigError(f"eval.screen must be below eval.episodes ({self.episodes}), got {self.screen}")
+        check_fraction("eval.screen_at", self.screen_at)
+
+    def to_dict(self) -> dict[str, Any]:
+        """As :func:`dataclasses.asdict`, without the screen's fields while it is off, so that a
+        configuration keeps the hash (checkpoints) and record (retries) it had before they existed."""
+        d = asdict(self)
+        if not self.screen:
+            del d["screen"], d["screen_at"]
+        return d
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,12 @@ policy call each; at every evaluation point it can cost more than the training b
 points. Here the 30 episodes run side by side and the policy is called once per step on the
 batch of still-running episodes (DESIGN.md measured 29-116 µs per step this way against
 231-383 µs through SB3's ``evaluate_policy``; ``benchmarks/`` re-measures it).
+
+Even so, on a 1,000-step task evaluated every 2,000 training steps the evaluations took 47% of
+fine-tuning's time (HalfCheetah, NP, ``benchmarks/results/eval_screen/``). A *screened*
+evaluation runs the first ``screen`` of its episodes and the rest only when their mean reaches a
+threshold: a point far below the target costs ``screen`` episodes, and a point that runs in full
+starts its episodes from the same seeds as an unscreened evaluation.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ class Evaluation:
 
     returns: tuple[float, ...]
     lengths: tuple[int, ...]
+    screened: bool = False  #: only the screen's episodes ran: their mean was below the threshold
 
     @property
     def mean(self) -> float:
@@ -71,13 +78,28 @@ class VectorEvaluator:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def evaluate(self, actor: Actor) -> Evaluation:
+    def evaluate(self, actor: Actor, *, screen: int = 0, threshold: float = -np.inf) -> Evaluation:
+        """All episodes; with ``screen`` = k > 0 the first k first, and the others only if the
+        mean of those k reaches ``threshold`` (else the evaluation is ``screened``: k returns)."""
+        if not 0 <= screen <= self.n_episodes:
+            raise ValueError(f"screen must be in [0, {self.n_episodes}], got {screen}")
         seeds = np.random.SeedSequence([self.seed, self.calls]).generate_state(self.n_episodes)
         self.calls += 1
-        obs = [env.reset(seed=int(s))[0] for env, s in zip(self.envs, seeds)]
         returns = np.zeros(self.n_episodes)
         lengths = np.zeros(self.n_episodes, dtype=np.int64)
-        active = list(range(self.n_episodes))
+        first = range(screen) if screen else range(self.n_episodes)
+        self._run(actor, first, seeds, returns, lengths)
+        if screen and screen < self.n_episodes:
+            if float(np.mean(returns[:screen])) < threshold:
+                return Evaluation(returns=tuple(float(r) for r in returns[:screen]),
+                                  lengths=tuple(int(n) for n in lengths[:screen]), screened=True)
+            self._run(actor, range(screen, self.n_episodes), seeds, returns, lengths)
+        return Evaluation(returns=tuple(float(r) for r in returns), lengths=tuple(int(n) for n in lengths))
+
+    def _run(self, actor: Actor, episodes: range, seeds: np.ndarray, returns: np.ndarray, lengths: np.ndarray) -> None:
+        """Episodes ``episodes`` (indices into the environments and ``seeds``), side by side."""
+        obs = {i: self.envs[i].reset(seed=int(seeds[i]))[0] for i in episodes}
+        active = list(episodes)
         while active:
             actions = actor(_stack([obs[i] for i in active]))
             still = []
@@ -89,7 +111,6 @@ class VectorEvaluator:
                 if not (terminated or truncated):
                     still.append(i)
             active = still
-        return Evaluation(returns=tuple(float(r) for r in returns), lengths=tuple(int(n) for n in lengths))
 
 
 def _stack(batch: list[np.ndarray | dict[str, np.ndarray]]) -> np.ndarray | dict[str, np.ndarray]:

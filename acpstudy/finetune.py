@@ -76,6 +76,9 @@ class FineTuneConfig:
     pirl_patience: int = 3  #: consecutive updates the criterion must hold
     freeze_backbone: bool = False  #: residual architecture: keep the actor backbone frozen
     guard: GuardConfig = field(default_factory=GuardConfig.off)
+    #: With ``eval.screen``: the mean return the screen's episodes must reach for the full
+    #: evaluation (the pipelines set it from ``eval.screen_at`` and the task's trivial return).
+    screen_threshold: float = -math.inf
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.target):
@@ -94,6 +97,7 @@ class CurvePoint:
     mean: float
     std: float
     eval_steps: int = 0  #: environment steps this evaluation took
+    screened: bool = False  #: only ``eval.screen`` episodes ran (their mean was below the screen's threshold)
 
 
 @dataclass(frozen=True)
@@ -204,15 +208,18 @@ class _Schedule:
         if self.bar is not None:
             self.bar.update(int(self.model.num_timesteps))
 
-    def evaluate(self, steps: int) -> Evaluation:
+    def evaluate(self, steps: int, *, full: bool = False) -> Evaluation:
+        """Evaluate the actor after ``steps`` training steps: screened (``eval.screen``) unless
+        ``full``; G_tar is judged only on a full evaluation."""
         t0 = time.perf_counter()
-        ev = self.evaluator.evaluate(self.actor)
+        screen = 0 if full else self.cfg.eval.screen
+        ev = self.evaluator.evaluate(self.actor, screen=screen, threshold=self.cfg.screen_threshold)
         self.eval_seconds += time.perf_counter() - t0
         self.eval_steps += ev.steps
-        self.curve.append(CurvePoint(steps, ev.mean, ev.std, ev.steps))
+        self.curve.append(CurvePoint(steps, ev.mean, ev.std, ev.steps, ev.screened))
         if self.bar is not None:
             self.bar.set_postfix(ret=f"{ev.mean:.4g}", target=f"{self.cfg.target:.4g}")
-        if ev.mean >= self.cfg.target and self.reached_at is None:
+        if not ev.screened and ev.mean >= self.cfg.target and self.reached_at is None:
             self.reached_at = steps
             self.model.stop_requested = True
         if self.reporter is not None:
@@ -290,7 +297,7 @@ class _Schedule:
         dense = steps - self.trainable_since <= self.cfg.eval.dense_until
         if dense or steps >= self.next_eval or steps >= self.cfg.budget:
             self.next_eval = (steps // self.cfg.eval.every + 1) * self.cfg.eval.every
-            self.evaluate(steps)
+            self.evaluate(steps, full=steps >= self.cfg.budget)
         self._maybe_checkpoint(steps)
 
     def _maybe_checkpoint(self, steps: int) -> None:
@@ -349,7 +356,7 @@ def fine_tune(
         if saved is not None:
             schedule.restore(*saved)
         else:
-            schedule.evaluate(0)
+            schedule.evaluate(0, full=True)
         if schedule.reached_at is None:
             if saved is None:
                 schedule.start()

@@ -18,6 +18,7 @@ training is not counted (the expert is assumed given).
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -216,7 +217,7 @@ class PipelineConfig:
             "ppo": self.ppo_config.to_dict(),
             "bc": asdict(self.bc),
             "critic": asdict(self.critic),
-            "eval": asdict(self.eval),
+            "eval": self.eval.to_dict(),
             "expert": asdict(self.expert),
             "auto": asdict(self.auto) if (self.auto_n_exp or self.auto_n_rol) else None,
         }
@@ -319,6 +320,7 @@ def run_pipeline(
         pirl_patience=config.pirl_patience,
         freeze_backbone=config.uses_residual,
         guard=config.guard_config,
+        screen_threshold=screen_threshold(task, config.eval),
     )
     with VectorEvaluator(task.env_id, n_episodes=config.eval.episodes, seed=seeds["evaluation"]) as evaluator:
         ft, model = fine_tune(
@@ -368,6 +370,29 @@ def run_pipeline(
         _save_outputs(Path(output_dir), result, model, venv, demos)
     venv.close()
     return result
+
+
+def screen_threshold(task: TaskSpec, eval_config: EvalConfig) -> float:
+    """The mean return a screened evaluation's first episodes must reach for the full evaluation:
+    ``eval.screen_at`` of the way from the task's trivial return R_0 to G_tar; -inf (every
+    evaluation in full) without a screen or where G_tar does not lie above R_0."""
+    if not eval_config.screen:
+        return -math.inf
+    if task.target_return is None:
+        return -math.inf
+    r0 = _trivial_return(task)
+    target = float(task.target_return)
+    if not target > r0:
+        return -math.inf
+    return r0 + eval_config.screen_at * (target - r0)
+
+
+@functools.cache
+def _trivial_return(task: TaskSpec) -> float:
+    """R_0 of :func:`~acpstudy.experts.targets.trivial_return` (60 episodes, once per task and process)."""
+    from .experts.targets import trivial_return
+
+    return trivial_return(task)
 
 
 def seed_checkpointing(config: PipelineConfig, root: str | os.PathLike[str],

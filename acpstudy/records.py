@@ -115,6 +115,7 @@ class SeedCurve:
     steps: tuple[float, ...]  #: fine-tuning steps of the evaluations
     mean: tuple[float, ...]  #: mean return over the evaluation episodes
     std: tuple[float, ...]
+    screened: tuple[int, ...] = ()  #: indices of the points where only the screen's episodes ran
 
     def __post_init__(self) -> None:
         if not self.steps or not len(self.steps) == len(self.mean) == len(self.std):
@@ -123,15 +124,19 @@ class SeedCurve:
 
     def to_dict(self) -> dict[str, Any]:
         """As the ``curves`` user attribute stores it (returns rounded to 4 decimals)."""
-        return {"seed": self.seed, "steps": [int(s) for s in self.steps],
-                "mean": [round(m, 4) for m in self.mean], "std": [round(s, 4) for s in self.std]}
+        d = {"seed": self.seed, "steps": [int(s) for s in self.steps],
+             "mean": [round(m, 4) for m in self.mean], "std": [round(s, 4) for s in self.std]}
+        if self.screened:
+            d["screened"] = list(self.screened)
+        return d
 
     @classmethod
     def from_dict(cls, d: Any) -> SeedCurve:
         """A stored curve; KeyError, TypeError or ValueError for a corrupted one."""
         steps, mean, std = (tuple(map(float, d[k])) for k in ("steps", "mean", "std"))
         seed = d.get("seed")
-        return cls(None if seed is None else int(seed), steps, mean, std)
+        screened = tuple(int(i) for i in d.get("screened", ()))
+        return cls(None if seed is None else int(seed), steps, mean, std, screened)
 
 
 class SeedSummary:

@@ -195,3 +195,52 @@ def test_pirl_rule_ignores_a_single_noisy_pair() -> None:
     settled = [2.0, 1.0, 0.7, 0.62, 0.60, 0.61, 0.59, 0.60, 0.61]
     assert value_loss_converged(settled, threshold=0.1, window=3, patience=3)
     assert not value_loss_converged(settled[:5], threshold=0.1, window=3, patience=3)
+
+
+def _fixed_actor(obs: np.ndarray) -> np.ndarray:
+    """The same action for an observation whatever the batch (no batched-matmul rounding)."""
+    return np.clip(-2.0 * obs[:, 1:2] - 0.5 * obs[:, 3:4], -3.0, 3.0).astype(np.float32)
+
+
+def test_a_screened_evaluation_runs_the_rest_only_past_its_threshold(ip_task: TaskSpec) -> None:
+    with VectorEvaluator(ip_task.env_id, n_episodes=6, seed=4) as full, \
+            VectorEvaluator(ip_task.env_id, n_episodes=6, seed=4) as screened:
+        for _ in range(2):  # two calls: the second draws fresh seeds in both
+            reference = full.evaluate(_fixed_actor)
+            passed = screened.evaluate(_fixed_actor, screen=2, threshold=-np.inf)
+            assert not passed.screened and passed.returns == reference.returns
+        reference = full.evaluate(_fixed_actor)
+        stopped = screened.evaluate(_fixed_actor, screen=2, threshold=np.inf)
+    # below the threshold only the screen ran: the first two episodes of the full evaluation
+    assert stopped.screened and stopped.returns == reference.returns[:2]
+    assert stopped.steps == sum(reference.lengths[:2])
+
+
+def test_the_target_is_judged_only_on_full_evaluations(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
+    # a screen no evaluation passes: every point between step 0 and the budget is screened
+    ev = EvalConfig(every=64, episodes=5, dense_until=0, screen=2)
+    cfg = FineTuneConfig(target=1e9, budget=256, eval=ev, screen_threshold=np.inf)
+    result, _ = _run(ip_task, *_setup(ip_task, ip_demos, residual=False, pretrain=False), cfg)
+    assert [p.screened for p in result.curve] == [False, True, True, True, False]
+    assert [p.steps for p in result.curve] == [0, 64, 128, 192, 256]
+    assert all(p.eval_steps <= 2 * ip_task.time_limit for p in result.curve[1:-1])
+    assert result.eval_steps == sum(p.eval_steps for p in result.curve)
+    # the same run with the best screen's mean as G_tar: no screen counts, only the budget's
+    # full evaluation may reach it
+    best = max(p.mean for p in result.curve[1:-1])
+    assert best > result.curve[0].mean  # the pretrained policy does not reach it at step 0
+    again, _ = _run(ip_task, *_setup(ip_task, ip_demos, residual=False, pretrain=False), replace(cfg, target=best))
+    assert [p.mean for p in again.curve] == [p.mean for p in result.curve]
+    assert again.reached and again.n_fine == 256
+
+
+def test_screen_settings_are_checked_and_absent_from_a_record_while_off() -> None:
+    from acpstudy.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="eval.screen must be below eval.episodes"):
+        EvalConfig(episodes=5, screen=5)
+    with pytest.raises(ConfigError, match="eval.screen_at"):
+        EvalConfig(screen=5, screen_at=1.5)
+    # a configuration without a screen keeps the record and checkpoint hash it had before
+    assert set(EvalConfig().to_dict()) == {"every", "episodes", "deterministic", "dense_until"}
+    assert EvalConfig(screen=5).to_dict()["screen_at"] == 0.8

@@ -181,3 +181,18 @@ def test_expert_config_is_part_of_the_result(ip_task: TaskSpec, ip_expert: Exper
     r = run_pipeline(config, cache_dir=cache_dir)  # the cached expert of the session
     assert r.expert is not None and r.expert["cache_key"] == ip_expert.info.cache_key
     assert r.expert["achieved_return"] >= r.expert["target_return"]
+
+
+def test_a_screen_passes_screen_at_of_the_way_from_the_trivial_return_to_g_tar(ip_task: TaskSpec) -> None:
+    from acpstudy.experts.targets import trivial_return
+    from acpstudy.pipelines import screen_threshold
+
+    assert screen_threshold(ip_task, EvalConfig()) == -np.inf  # no screen: every evaluation in full
+    r0 = trivial_return(ip_task)
+    assert 0 < r0 < ip_task.target_return
+    assert screen_threshold(ip_task, EvalConfig(screen=5, screen_at=0.8)) == pytest.approx(
+        r0 + 0.8 * (ip_task.target_return - r0))
+    # a target at or below the trivial return leaves nothing to screen against
+    assert screen_threshold(ip_task.with_overrides(target_return=r0), EvalConfig(screen=5)) == -np.inf
+    # while the screen is off the recorded configuration is the one earlier records hold
+    assert "screen" not in PipelineConfig(task=ip_task, method=Method.ACP).to_dict()["eval"]

@@ -1,0 +1,196 @@
+"""What screened evaluations (``eval.screen``) save and what they miss, measured on full runs.
+
+Evaluation is counted apart from n_tot, but it is compute: 30 episodes every 2,000 training steps
+of a 1,000-step task are 15 evaluation steps per training step. A screened evaluation runs its
+first K episodes and the other 30 - K only when their mean reaches ``screen_at`` of the way from
+the task's trivial return R_0 to G_tar (``acpstudy.evaluation``). It can only be wrong one way: at
+a point whose full mean reaches G_tar while its screen does not pass, n_fine moves to the next
+point that passes.
+
+``run`` fine-tunes with *full* evaluations for the whole budget (G_tar set out of reach, so that
+the run goes on past the point where it would have stopped) and records every episode's return at
+every point (``<out>/runs.jsonl``, one line per seed, appended as each finishes and skipped when the script
+starts again). ``report`` then replays each point's screen exactly as the evaluator would (its
+first K episodes are the full evaluation's first K, from the same seeds) for a grid of K and
+``screen_at``: the evaluation steps and seconds it saves, the points where it would have missed
+G_tar, and n_fine under the screen against the true n_fine, per seed. It writes
+``<out>/report.md`` and ``<out>/report.json``.
+
+Usage (the committed results came from exactly the commands in ``COMMANDS.md`` there):
+
+    .venv/bin/python benchmarks/eval_screen.py run --out benchmarks/results/eval_screen \\
+        --task InvertedDoublePendulum-v5 --method acp --seeds 0 1 2 --budget 60000 --eval-every 1000
+    .venv/bin/python benchmarks/eval_screen.py report --out benchmarks/results/eval_screen
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+GRID_K = (3, 5, 10)
+GRID_AT = (0.6, 0.7, 0.8, 0.9)
+
+
+def _run(args: argparse.Namespace) -> None:
+    import torch
+
+    from acpstudy import pipelines
+    from acpstudy.evaluation import VectorEvaluator
+    from acpstudy.methods import Method
+    from acpstudy.params import make_config
+    from acpstudy.provenance import collect_provenance
+    from acpstudy.tasks import get_task
+
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = out / "runs.jsonl"
+    done = {(r["task"], r["method"], r["seed"], r["budget"]) for r in _read(runs)}
+    task = get_task(args.task)
+    unreachable = get_task(args.task, target_return=1e12)  # full evaluations up to the budget
+    recorded: list[list[dict[str, Any]]] = []
+
+    class Recording(VectorEvaluator):
+        """The pipeline's evaluator, keeping every episode of every evaluation."""
+
+        def __init__(self, *a: Any, **kw: Any) -> None:
+            super().__init__(*a, **kw)
+            self.points: list[dict[str, Any]] = []
+            recorded.append(self.points)
+
+        def evaluate(self, actor: Any, **kw: Any) -> Any:
+            ev = super().evaluate(actor, **kw)
+            self.points.append({"returns": list(ev.returns), "lengths": list(ev.lengths)})
+            return ev
+
+    pipelines.VectorEvaluator = Recording  # type: ignore[misc]  # the benchmark's one seam
+    r0 = pipelines._trivial_return(task)
+    target = float(task.target_return)
+    for seed in args.seeds:
+        if (args.task, args.method, seed, args.budget) in done:
+            print(f"{args.task} {args.method} seed {seed}: in {runs}, skipped", file=sys.stderr)
+            continue
+        recorded.clear()
+        config = make_config(unreachable, Method(args.method), seed=seed,
+                             params={"budget": args.budget, "eval.every": args.eval_every})
+        result = pipelines.run_pipeline(config, cache_dir=args.cache_dir)
+        points = next(p for p in recorded if len(p) == len(result.curve))
+        for point, c in zip(points, result.curve):
+            point["steps"] = c.steps
+        row = {"task": args.task, "method": args.method, "seed": seed, "budget": args.budget,
+               "eval_every": args.eval_every, "target": target, "r0": r0,
+               "n_fine": next((c.steps for c in result.curve if c.mean >= target), None),
+               "wall_seconds": result.wall_seconds, "points": points,
+               "config": config.to_dict(), "provenance": collect_provenance().to_dict()}
+        with runs.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        print(f"{args.task} {args.method} seed {seed}: n_fine {row['n_fine']} (G_tar {target:g}), "
+              f"{len(points)} evaluations", file=sys.stderr)
+
+
+def _read(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def replay(row: dict[str, Any], k: int, at: float) -> dict[str, Any]:
+    """One seed's run as a screen of ``k`` episodes at ``screen_at = at`` would have evaluated it:
+    the first and last evaluations in full, as fine-tuning does."""
+    target, r0 = row["target"], row["r0"]
+    threshold = r0 + at * (target - r0) if target > r0 else -math.inf
+    points = row["points"]
+    full_steps = saved = 0
+    missed = 0
+    n_fine_screened = None
+    n_fine_true = None
+    for i, p in enumerate(points):
+        returns, lengths = p["returns"], p["lengths"]
+        mean = sum(returns) / len(returns)
+        full_steps += sum(lengths)
+        inner = 0 < i < len(points) - 1
+        passes = not inner or sum(returns[:k]) / k >= threshold
+        if not passes:
+            saved += sum(lengths[k:])
+        if mean >= target:
+            n_fine_true = p["steps"] if n_fine_true is None else n_fine_true
+            if passes:
+                n_fine_screened = p["steps"] if n_fine_screened is None else n_fine_screened
+            else:
+                missed += 1
+    return {"eval_steps": full_steps, "saved": saved, "missed": missed,
+            "n_fine": n_fine_true, "n_fine_screened": n_fine_screened}
+
+
+def _report(args: argparse.Namespace) -> None:
+    out = Path(args.out)
+    rows = _read(out / "runs.jsonl")
+    if not rows:
+        raise SystemExit(f"eval_screen.py: error: no runs in {out / 'runs.jsonl'}; run `eval_screen.py run` first")
+    lines = [
+        "# Screened evaluations: what they save and what they miss",
+        "",
+        "Full evaluations recorded episode by episode (`runs.jsonl`), each point's screen replayed:",
+        "its first K episodes against `screen_at` of the way from R_0 to G_tar. *saved*: evaluation",
+        "steps the screen skips, of all the run's evaluation steps; *missed*: points whose full mean",
+        "reached G_tar while the screen did not pass; *n_fine*: true / under the screen (seeds",
+        "comma-separated; `-` not reached within the budget).",
+        "",
+    ]
+    runs_table = ["| task | method | seed | budget | every | n_fine | evaluations | eval share of fine-tuning |",
+                  "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        w = r["wall_seconds"]
+        share = w.get("evaluation", 0.0) / max(w.get("evaluation", 0.0) + w.get("finetune", 0.0), 1e-9)
+        n_fine = "-" if r["n_fine"] is None else f"{r['n_fine']:,}"
+        runs_table.append(f"| {r['task']} | {r['method']} | {r['seed']} | {r['budget']:,} | {r['eval_every']:,} | "
+                          f"{n_fine} | {len(r['points'])} | {share:.0%} |")
+    lines += ["Runs (eval share: evaluation seconds over fine-tuning's, training + evaluation):", "",
+              *runs_table, ""]
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["task"], r["method"]), []).append(r)
+    result: list[dict[str, Any]] = []
+    lines += ["| task | method | K | screen_at | saved | missed | n_fine true | n_fine screened |",
+              "|---|---|---:|---:|---:|---:|---|---|"]
+    for (task, method), group in groups.items():
+        for k in GRID_K:
+            for at in GRID_AT:
+                reps = [replay(r, k, at) for r in group]
+                saved = sum(x["saved"] for x in reps) / max(sum(x["eval_steps"] for x in reps), 1)
+                missed = sum(x["missed"] for x in reps)
+                fmt = lambda v: "-" if v is None else f"{v / 1000:.1f}k"  # noqa: E731
+                true = ", ".join(fmt(x["n_fine"]) for x in reps)
+                screened = ", ".join(fmt(x["n_fine_screened"]) for x in reps)
+                lines.append(f"| {task} | {method} | {k} | {at} | {saved:.0%} | {missed} | {true} | {screened} |")
+                result.append({"task": task, "method": method, "k": k, "screen_at": at, "saved": saved,
+                               "missed": missed, "per_seed": reps})
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    (out / "report.json").write_text(json.dumps(result, indent=1) + "\n")
+    print(f"wrote {out / 'report.md'}", file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="fine-tune with full evaluations, every episode recorded")
+    run.add_argument("--out", required=True)
+    run.add_argument("--task", required=True)
+    run.add_argument("--method", default="acp", choices=["np", "ap", "pirl", "acp"])
+    run.add_argument("--seeds", type=int, nargs="+", default=[0])
+    run.add_argument("--budget", type=int, default=100_000)
+    run.add_argument("--eval-every", type=int, default=2000)
+    run.add_argument("--cache-dir", default=None)
+    rep = sub.add_parser("report", help="replay the screens of the recorded runs")
+    rep.add_argument("--out", required=True)
+    args = p.parse_args(argv)
+    (_run if args.command == "run" else _report)(args)
+
+
+if __name__ == "__main__":
+    main()
