@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import optuna
@@ -220,3 +221,17 @@ def test_a_retried_trial_keeps_the_seeds_its_failed_run_finished(ip_task: TaskSp
     objective.space = _objective(ip_task, ip_expert, cache_dir, n_exp=200).space
     study.optimize(objective, n_trials=1)
     assert study.trials[2].state == optuna.trial.TrialState.COMPLETE and ran == [0, 1, 2]
+
+
+def test_a_worker_logs_where_the_seed_in_flight_stands(ip_task: TaskSpec, ip_expert: Expert, cache_dir: Path,
+                                                        monkeypatch: pytest.MonkeyPatch,
+                                                        caplog: pytest.LogCaptureFixture) -> None:
+    from acpstudy.objectives import objective as objective_module
+
+    monkeypatch.setattr(objective_module, "PROGRESS_EVERY", 0.0)  # a line at every evaluation
+    objective = _objective(ip_task.with_overrides(target_return=1e9), ip_expert, cache_dir)
+    with caplog.at_level(logging.INFO, logger="acpstudy.progress"):
+        optuna.create_study().optimize(objective, n_trials=1)
+    lines = [r.getMessage() for r in caplog.records if r.name == "acpstudy.progress"]
+    assert any(line.startswith("trial 0 seed 1: 512 steps of 512, return ") and line.endswith("(G_tar 1e+09)")
+               for line in lines), lines

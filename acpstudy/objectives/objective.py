@@ -42,6 +42,9 @@ from .spaces import SearchSpace
 __all__ = ["RESULT_ATTRS", "RESUMED_ATTR", "Objective", "penalised_n_tot", "reached_within_budget", "trial_step"]
 
 log = logging.getLogger(__name__)
+progress_log = logging.getLogger("acpstudy.progress")
+#: Seconds between a worker's progress lines of the seed in flight (a seed can run for hours)
+PROGRESS_EVERY = 120.0
 
 VALUE_RULE = ("mean over seeds of n_tot; a seed that misses G_tar within the budget (n_fro + n_fine <= budget) "
               "counts as n_exp + n_rol + budget")
@@ -215,7 +218,13 @@ class Objective:
         target = config.task.target_return
         assert target is not None  # PipelineConfig checks it
 
+        last_line = [time.monotonic()]
+
         def report(steps: int, mean_return: float) -> None:
+            if time.monotonic() - last_line[0] >= PROGRESS_EVERY:
+                last_line[0] = time.monotonic()
+                progress_log.info("trial %d seed %d: %s steps of %s, return %.5g (G_tar %.5g)", trial.number,
+                                  config.seed, f"{steps:,}", f"{self.budget:,}", mean_return, target)
             step = trial_step(index, steps, self.budget)
             trial.report(target - mean_return, step)
             if trial.should_prune():
