@@ -13,8 +13,8 @@ same arguments, the script continues from there. A resumed run is not bit-identi
 uninterrupted one (SB3 does not save its random generators' states), and off-policy recipes also
 save their replay buffer there (large; gitignored). The resumed steps are listed in ``resumed``.
 
-    .venv/bin/python benchmarks/measure_target.py --task Pusher-v5 --steps 300000 \\
-        --out benchmarks/results/targets/Pusher-v5.json
+    .venv/bin/python benchmarks/measure_target.py --task Pusher-v5 --steps 124100 --every 2000 \\
+        --algo ppo --out benchmarks/results/targets/Pusher-v5-ppo.json
 """
 
 from __future__ import annotations
@@ -104,10 +104,12 @@ def main() -> None:
     p.add_argument("--steps", type=int, required=True)
     p.add_argument("--every", type=int, default=10_000)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--algo", help="the recipe's algorithm (default: the task's expert algorithm); "
+                                  "ppo: the fine-tuning PPO's settings, as NP runs it")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     task = get_task(args.task, target_return=1.0)  # the target is what this measures
-    r = recipe(task, task.expert_algo, budget=args.steps)
+    r = recipe(task, args.algo or task.expert_algo, budget=args.steps)
     seed = stage_seed(args.seed, "target")
     venv = make_vec_env(task.env_id, n_envs=r.n_envs, seed=seed, flatten=not task.goal_conditioned)
     vn = None
@@ -134,10 +136,11 @@ def main() -> None:
     evaluator = VectorEvaluator(task.env_id, n_episodes=30, seed=stage_seed(args.seed, "target-eval"),
                                 flatten=not task.goal_conditioned)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    record = {"task": task.env_id, "rule": "best 30-episode mean of the expert recipe, rounded down to 3 digits",
+    record = {"task": task.env_id, "rule": f"best 30-episode mean of the {r.algo} recipe, rounded down to 3 digits",
               "algo": r.algo, "backend": r.backend, "hyperparams": r.source, "steps": args.steps,
               "every": args.every, "seed": args.seed, "curve": [],
-              "command": f"benchmarks/measure_target.py --task {args.task} --steps {args.steps} --every {args.every}",
+              "command": f"benchmarks/measure_target.py --task {args.task} --steps {args.steps} --every {args.every}"
+                         + (f" --algo {args.algo}" if args.algo else ""),
               "provenance": collect_provenance().to_dict(), "resumed": [], "_t0": time.perf_counter(), "_wall0": 0.0}
     if state is not None:
         record.update(curve=state["curve"], resumed=state.get("resumed", []) + [int(model.num_timesteps)],

@@ -21,3 +21,19 @@ def test_a_search_beside_the_default_pass_counts_in_the_cells_trials(tmp_path: P
     cell = collect(url).results[("InvertedPendulum-v5", "np")]
     assert cell.trials == 3  # 1 + 2, not the chosen study's own count
     assert cell.study in ("ip-np", "ip-np-search") and not cell.reevaluated
+
+
+def test_a_study_that_ran_to_another_g_tar_is_left_out_of_its_task_s_row(tmp_path: Path, quick_spec,
+                                                                        cache_dir: Path) -> None:
+    """A registry target changed after a study ran (Pusher's, 2026-12-17): the table compares the
+    task's methods at its current G_tar and names the study it left out."""
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    for name, target in (("ip-np", None), ("ip-np-before", 900.0)):
+        create_study(name, quick_spec(method="np", budget=256, target=target), storage_url=url, cache_dir=cache_dir)
+        run_worker(name, url, n_trials=1, cache_dir=cache_dir)
+    out = collect(url)
+    cell = out.results[("InvertedPendulum-v5", "np")]
+    assert cell.study == "ip-np" and cell.trials == 1 and cell.target == 950.0
+    assert "ip-np-before" not in out.studies
+    assert ("study ip-np-before: ran to G_tar 900, not InvertedPendulum-v5's current 950; left out of the tables"
+            in out.problems)
