@@ -8,5 +8,6 @@ mkdir -p benchmarks/experts/logs
 for task in "$@"; do
   echo "$(date -u +%FT%TZ) start $task" >> benchmarks/experts/logs/queue.log
   .venv/bin/acpstudy experts train --task "$task" >> "benchmarks/experts/logs/$task.log" 2>&1
-  echo "$(date -u +%FT%TZ) end $task (exit $?)" >> benchmarks/experts/logs/queue.log
+  rc=$?  # before $(date) below resets it
+  echo "$(date -u +%FT%TZ) end $task (exit $rc)" >> benchmarks/experts/logs/queue.log
 done

@@ -39,7 +39,7 @@ def test_target_return_rule(env_id: str, target: float | None, source: str) -> N
     [
         ("Hopper-v5", "tqc"),
         ("Walker2d-v5", "td3"),
-        ("Ant-v5", "td3"),
+        ("Ant-v5", "sac"),  # the one override: TD3 did not train here (EXPERT_ALGO_OVERRIDES)
         ("Swimmer-v5", "td3"),
         ("InvertedPendulum-v5", "ppo"),
         ("Reacher-v5", "ppo"),
@@ -47,7 +47,7 @@ def test_target_return_rule(env_id: str, target: float | None, source: str) -> N
         ("FetchPush-v4", "tqc"),
     ],
 )
-def test_expert_algorithm_is_the_zoos_best(env_id: str, algo: str) -> None:
+def test_expert_algorithm_is_the_zoos_best_unless_overridden(env_id: str, algo: str) -> None:
     assert get_task(env_id).expert_algo == algo
 
 
