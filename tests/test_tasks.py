@@ -26,7 +26,7 @@ def test_the_registry_holds_the_papers_15_tasks() -> None:
          "405k steps, the paper's NP n_tot (benchmarks/results/targets/HumanoidStandup-v5.json)"),
         # Gymnasium's 0.0 is unreachable: measured here the same way (benchmarks/measure_target.py --algo ppo)
         ("Pusher-v5", -32.9, "measured: best 30-episode mean of PPO with the zoo's MuJoCo defaults (SB3) within "
-         "124.1k steps, the paper's NP n_tot (benchmarks/results/targets/Pusher-v5-ppo.json)"),
+         "124.1k steps, the paper's AP n_tot (its NP did not reach; benchmarks/results/targets/Pusher-v5-ppo.json)"),
     ],
 )
 def test_target_return_rule(env_id: str, target: float | None, source: str) -> None:
