@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import copy
 import json
 import subprocess
 import sys
@@ -193,3 +194,12 @@ def test_a_her_replay_buffer_survives_a_snapshot(tmp_path: Path) -> None:
                           a.replay_buffer.observations["observation"][:120])
     assert np.array_equal(b.replay_buffer.ep_length[:120], a.replay_buffer.ep_length[:120])
     b.replay_buffer.sample(16)  # HER samples virtual goals from the restored episodes
+
+
+def test_a_saved_expert_folder_is_readable_by_others(ip_expert: Expert, tmp_path: Path) -> None:
+    from acpstudy.experts.store import save_atomically
+
+    folder = tmp_path / "bank" / "InvertedPendulum-v5"
+    save_atomically(copy.copy(ip_expert), folder)  # a copy: saving repoints the session's expert
+    assert folder.stat().st_mode & 0o777 == 0o755  # not mkdtemp's 0700 (a shared bank)
+    assert all(f.stat().st_mode & 0o044 for f in folder.iterdir())

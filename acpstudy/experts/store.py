@@ -202,6 +202,7 @@ def save_atomically(expert: Expert, folder: Path) -> None:
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
     try:
+        os.chmod(tmp, 0o755)  # not mkdtemp's 0700: a shared bank or cache is read by other users
         expert.save(tmp)
         if folder.exists():
             shutil.rmtree(folder)
