@@ -41,6 +41,7 @@ def _run(args: argparse.Namespace) -> None:
 
     from acpstudy import pipelines
     from acpstudy.evaluation import VectorEvaluator
+    from acpstudy.experts import get_expert
     from acpstudy.methods import Method
     from acpstudy.params import make_config
     from acpstudy.provenance import collect_provenance
@@ -78,7 +79,9 @@ def _run(args: argparse.Namespace) -> None:
         recorded.clear()
         config = make_config(unreachable, Method(args.method), seed=seed,
                              params={"budget": args.budget, "eval.every": args.eval_every})
-        result = pipelines.run_pipeline(config, cache_dir=args.cache_dir)
+        # the expert of the real task (the bank's): the unreachable target would ask for another one
+        expert = get_expert(task, config.expert, cache_dir=args.cache_dir) if config.method.pretrained else None
+        result = pipelines.run_pipeline(config, cache_dir=args.cache_dir, expert=expert)
         points = next(p for p in recorded if len(p) == len(result.curve))
         for point, c in zip(points, result.curve):
             point["steps"] = c.steps
