@@ -203,3 +203,19 @@ def test_a_saved_expert_folder_is_readable_by_others(ip_expert: Expert, tmp_path
     save_atomically(copy.copy(ip_expert), folder)  # a copy: saving repoints the session's expert
     assert folder.stat().st_mode & 0o777 == 0o755  # not mkdtemp's 0700 (a shared bank)
     assert all(f.stat().st_mode & 0o044 for f in folder.iterdir())
+
+
+def test_the_bank_judges_an_expert_against_the_task_s_current_target() -> None:
+    """Pusher's G_tar moved from -28.6 to -32.9 (2026-12-17): an expert trained for the old window
+    is listed with its normalised return against the new target, and out of the window."""
+    from acpstudy.experts.bank import BankEntry, bank_entries
+    from acpstudy.experts.record import ExpertInfo
+
+    shipped = next(e for e in bank_entries() if e.task == "Pusher-v5")
+    assert shipped.in_window and shipped.normalised == pytest.approx(shipped.info.normalised)
+    d = json.loads((Path(__file__).parents[1] / "benchmarks/experts/Pusher-v5/meta.json").read_text())
+    d["window"]["target"], d["achieved_return"] = -28.6, -37.69  # the expert of the old target
+    old = BankEntry(**{**shipped.__dict__, "info": ExpertInfo.from_dict(d)})
+    baseline = d["window"]["baseline"]
+    assert old.normalised == pytest.approx((-37.69 - baseline) / (-32.9 - baseline))  # 0.78
+    assert old.in_window is False and old.to_dict()["in_window"] is False

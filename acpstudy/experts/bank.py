@@ -9,6 +9,7 @@ run refills its buffer before it updates again).
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +35,29 @@ class BankEntry:
     expert_target: float | None
     fingerprint_matches: bool
 
+    @property
+    def normalised(self) -> float | None:
+        """The expert's normalised return against the task's *current* G_tar (the record's own
+        holds the target it was trained for, which a registry change can leave behind)."""
+        i = self.info
+        if i is None or i.achieved_return is None:
+            return None
+        w = i.window or {}
+        if self.target is None or "baseline" not in w or math.isclose(float(w.get("target", math.nan)), self.target):
+            return i.normalised
+        span = self.target - float(w["baseline"])
+        return None if span <= 0 else (i.achieved_return - float(w["baseline"])) / span
+
+    @property
+    def in_window(self) -> bool | None:
+        i, x = self.info, self.normalised
+        if i is None or x is None:
+            return None if i is None else False
+        w = i.window or {}
+        if "fraction" not in w or "width" not in w:
+            return i.in_window
+        return bool(float(w["fraction"]) <= x <= float(w["fraction"]) + float(w["width"]))
+
     def to_dict(self) -> dict[str, Any]:
         i = self.info
         return {
@@ -50,8 +74,8 @@ class BankEntry:
             "expert_target": self.expert_target,
             "window_high": None if i is None or not i.window else i.window["high"],
             "target": self.target,
-            "normalised": None if i is None else i.normalised,
-            "in_window": None if i is None else i.in_window,
+            "normalised": self.normalised,
+            "in_window": self.in_window,
             "overshoots": None if i is None else i.overshoots,
             "sha256": None if i is None else i.file_sha256,
             "recipe_matches": self.fingerprint_matches,
