@@ -32,7 +32,8 @@
 # TRIALS (default 8), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy),
 # CHECKPOINTS (mid-seed checkpoints of fine-tuning), NROL_PAPER (1: after the default pass, ACP once
 # more with Table I's n_rol, in a study <task>-acp-nrolpaper; the cell is the better of the two and
-# states its 2 trials).
+# states its 2 trials), EVAL_SCREEN (K: screened evaluations, --eval-screen K, on the tasks evaluated
+# every 2,000 steps, whose episodes run to 1,000 steps; default off; benchmarks/results/eval_screen/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PAPER="Walker2d-v5 Hopper-v5 Ant-v5 Humanoid-v5 InvertedDoublePendulum-v5 InvertedPendulum-v5 Pusher-v5 \
@@ -41,6 +42,7 @@ TASKS=${TASKS:-$PAPER}
 METHODS=${METHODS:-"acp ap pirl np"}
 BUDGET=${BUDGET:-300000}
 NP_BUDGET=${NP_BUDGET:-1000000}
+EVAL_SCREEN=${EVAL_SCREEN:-}
 WORKERS=${WORKERS:-1}
 SEARCH=${SEARCH:-0}
 TRIALS=${TRIALS:-8}
@@ -77,6 +79,13 @@ eval_every() {  # sparse evaluations where an episode is 1000 steps (30 of them 
   esac
 }
 
+eval_flags() {  # --eval-every, and with EVAL_SCREEN=K screened evaluations where episodes are 1000 steps
+  local every
+  every=$(eval_every "$1")
+  echo "--eval-every $every"
+  if [ -n "$EVAL_SCREEN" ] && [ "$every" = 2000 ]; then echo "--eval-screen $EVAL_SCREEN"; fi
+}
+
 shipped=$("$BIN/acpstudy" experts --json | "$BIN/python" -c 'import json, sys
 print(" ".join(e["task"] for e in json.load(sys.stdin) if e.get("status") == "shipped" and e.get("in_window")))')
 
@@ -85,7 +94,7 @@ study() {  # task method trials budget seeds [extra flags...]
   shift 5
   echo "== $task $method: $trials trial(s), $seeds seed(s), budget $budget ($(date -u +%FT%TZ))"
   "$BIN/acpstudy" study run --task "$task" --method "$method" --storage "$STORAGE" --workers "$WORKERS" \
-    --n-trials "$trials" --budget "$budget" --seeds "$seeds" --eval-every "$(eval_every "$task")" \
+    --n-trials "$trials" --budget "$budget" --seeds "$seeds" $(eval_flags "$task") \
     --checkpoints "$CHECKPOINTS" "$@"
   checkpoint
 }
@@ -118,7 +127,7 @@ for task in $SWEEPS; do  # Fig. 3: n_rol (ACP) and n_exp (AP, the BC policy's st
   for over in n_rol n_exp; do
     echo "== $task sweep over $over ($(date -u +%FT%TZ))"
     "$BIN/acpstudy" study sweep --task "$task" --over "$over" --storage "$STORAGE" --workers "$WORKERS" \
-      --budget "$BUDGET" --eval-every "$(eval_every "$task")"
+      --budget "$BUDGET" $(eval_flags "$task")
     checkpoint
   done
 done
