@@ -103,30 +103,32 @@ def _read(path: Path) -> list[dict[str, Any]]:
 
 
 def replay(row: dict[str, Any], k: int, at: float) -> dict[str, Any]:
-    """One seed's run as a screen of ``k`` episodes at ``screen_at = at`` would have evaluated it:
-    the first and last evaluations in full, as fine-tuning does."""
+    """One seed's run as a screen of ``k`` episodes at ``screen_at = at`` would have evaluated it,
+    up to where that run would have stopped (its first full evaluation at G_tar), the first and
+    the budget's evaluations in full, as fine-tuning does; beside it the unscreened run, which
+    stops at the true n_fine."""
     target, r0 = row["target"], row["r0"]
     threshold = r0 + at * (target - r0) if target > r0 else -math.inf
     points = row["points"]
-    full_steps = saved = 0
+    screened_steps = full_steps = 0
     missed = 0
-    n_fine_screened = None
-    n_fine_true = None
+    n_fine_screened = n_fine_true = None
     for i, p in enumerate(points):
         returns, lengths = p["returns"], p["lengths"]
         mean = sum(returns) / len(returns)
-        full_steps += sum(lengths)
+        if n_fine_true is None:
+            full_steps += sum(lengths)
+            if mean >= target:
+                n_fine_true = p["steps"]
         inner = 0 < i < len(points) - 1
         passes = not inner or sum(returns[:k]) / k >= threshold
-        if not passes:
-            saved += sum(lengths[k:])
+        screened_steps += sum(lengths) if passes else sum(lengths[:k])
+        if mean >= target and passes:
+            n_fine_screened = p["steps"]
+            break
         if mean >= target:
-            n_fine_true = p["steps"] if n_fine_true is None else n_fine_true
-            if passes:
-                n_fine_screened = p["steps"] if n_fine_screened is None else n_fine_screened
-            else:
-                missed += 1
-    return {"eval_steps": full_steps, "saved": saved, "missed": missed,
+            missed += 1
+    return {"eval_steps": full_steps, "eval_steps_screened": screened_steps, "missed": missed,
             "n_fine": n_fine_true, "n_fine_screened": n_fine_screened}
 
 
@@ -140,9 +142,10 @@ def _report(args: argparse.Namespace) -> None:
         "",
         "Full evaluations recorded episode by episode (`runs.jsonl`), each point's screen replayed:",
         "its first K episodes against `screen_at` of the way from R_0 to G_tar. *saved*: evaluation",
-        "steps the screen skips, of all the run's evaluation steps; *missed*: points whose full mean",
-        "reached G_tar while the screen did not pass; *n_fine*: true / under the screen (seeds",
-        "comma-separated; `-` not reached within the budget).",
+        "steps a screened run takes up to where it stops (its first full evaluation at G_tar, or the",
+        "budget) against an unscreened run up to the true n_fine (negative: a miss made the screened",
+        "run go on); *missed*: points whose full mean reached G_tar while the screen did not pass;",
+        "*n_fine*: true / under the screen (seeds comma-separated; `-` not reached within the budget).",
         "",
     ]
     runs_table = ["| task | method | seed | budget | every | n_fine | evaluations | eval share of fine-tuning |",
@@ -165,7 +168,8 @@ def _report(args: argparse.Namespace) -> None:
         for k in GRID_K:
             for at in GRID_AT:
                 reps = [replay(r, k, at) for r in group]
-                saved = sum(x["saved"] for x in reps) / max(sum(x["eval_steps"] for x in reps), 1)
+                full = sum(x["eval_steps"] for x in reps)
+                saved = 1 - sum(x["eval_steps_screened"] for x in reps) / max(full, 1)
                 missed = sum(x["missed"] for x in reps)
                 fmt = lambda v: "-" if v is None else f"{v / 1000:.1f}k"  # noqa: E731
                 true = ", ".join(fmt(x["n_fine"]) for x in reps)
