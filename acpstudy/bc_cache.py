@@ -23,7 +23,6 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from .config import BCConfig
 from .data import Trajectories
+from .fileio import temp_file
 from .normalization import Normalizer
 from .pretraining import FitReport, behavioural_cloning
 
@@ -100,8 +100,7 @@ def cached_behavioural_cloning(
 
 def _save(path: Path, entry: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp")
-    os.close(fd)
+    tmp = temp_file(path.parent, prefix=f".{path.stem}.")
     try:
         th.save(entry, tmp)
         os.replace(tmp, path)

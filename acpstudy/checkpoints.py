@@ -25,7 +25,6 @@ import json
 import logging
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from .errors import AcpStudyError
+from .fileio import temp_file
 
 __all__ = ["CHECKPOINT_EVERY", "STATE_FILE", "CheckpointError", "Checkpointing", "checkpoint_dir", "config_key"]
 
@@ -40,7 +40,6 @@ log = logging.getLogger(__name__)
 
 STATE_FILE = "state.json"
 FORMAT = 1
-_FILE_MODE = 0o644  #: rw-r--r--, not mkstemp's 0600: workers of other users read a shared folder
 #: Default seconds between two checkpoints of a seed: a stop loses at most this much fine-tuning.
 CHECKPOINT_EVERY = 300
 
@@ -90,20 +89,16 @@ class Checkpointing:
 
         self.directory.mkdir(parents=True, exist_ok=True)
         name = f"policy-{int(state['steps'])}.pt"
-        fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=".policy.", suffix=".tmp")
-        os.close(fd)
+        tmp = temp_file(self.directory, prefix=".policy.")  # 0644: workers of other users read it
         try:
-            os.chmod(tmp, _FILE_MODE)  # mkstemp's 0600 would hide it from a worker of another user
             th.save(tensors, tmp)
             digest = hashlib.sha256(Path(tmp).read_bytes()).hexdigest()
             os.replace(tmp, self.directory / name)
         finally:
             Path(tmp).unlink(missing_ok=True)
         record = {**state, "format": FORMAT, "key": self.key, "tensors": name, "tensors_sha256": digest}
-        fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=".state.", suffix=".tmp")
-        os.chmod(tmp, _FILE_MODE)
-        with os.fdopen(fd, "w") as f:
-            json.dump(record, f)
+        tmp = temp_file(self.directory, prefix=".state.")
+        tmp.write_text(json.dumps(record))
         os.replace(tmp, self.directory / STATE_FILE)
         for old in self.directory.glob("policy-*.pt"):
             if old.name != name:

@@ -12,7 +12,6 @@ import copy
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError, DataError
+from .fileio import temp_file
 
 __all__ = ["Trajectories", "discounted_returns", "extended_step_limit", "load_trajectories"]
 
@@ -199,8 +199,7 @@ class Trajectories:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         header = {"format": _FORMAT, "env_id": self.env_id, "source": self.source, "metadata": self.metadata}
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".npz")
-        os.close(fd)
+        tmp = temp_file(path.parent, prefix=f".{path.name}.", suffix=".npz")
         extra = {} if self.final_observations is None else {"final_observations": self.final_observations}
         try:
             np.savez_compressed(

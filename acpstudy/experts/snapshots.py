@@ -20,7 +20,6 @@ import copy
 import json
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ExpertError
+from ..fileio import temp_dir
 
 __all__ = ["MemorySnapshot", "load_buffer", "read_disk_snapshot", "save_buffer", "write_disk_snapshot"]
 
@@ -164,7 +164,7 @@ def load_buffer(buffer: Any, path: Path) -> None:
 def write_disk_snapshot(directory: Path, model: Any, vec_normalize: Any, state: dict[str, Any]) -> None:
     """Write a resumable snapshot to ``directory`` atomically (the old one stays until the new is whole)."""
     directory.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=directory.parent, prefix=f".{directory.name}."))
+    tmp = temp_dir(directory.parent, prefix=f".{directory.name}.")
     try:
         model.save(tmp / "model.zip")
         buffer = getattr(model, "replay_buffer", None)

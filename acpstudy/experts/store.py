@@ -19,13 +19,13 @@ import json
 import logging
 import os
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from filelock import FileLock
 
 from ..errors import ExpertError
+from ..fileio import temp_dir
 from ..provenance import package_versions
 from ..seeding import torch_threads, training_threads
 from ..tasks import TaskSpec
@@ -200,9 +200,8 @@ def save_atomically(expert: Expert, folder: Path) -> None:
     """Save ``expert`` into ``folder`` (replacing what is there) through a temporary folder, so
     that a crash leaves the old folder or the new one, never half of one."""
     folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
+    tmp = temp_dir(folder.parent, prefix=f".{folder.name}.")
     try:
-        os.chmod(tmp, 0o755)  # not mkdtemp's 0700: a shared bank or cache is read by other users
         expert.save(tmp)
         if folder.exists():
             shutil.rmtree(folder)

@@ -22,6 +22,7 @@ from optuna.artifacts.exceptions import ArtifactNotFound
 from ..data import Trajectories, load_trajectories
 from ..errors import ConfigError, ExpertError
 from ..experts import Expert, get_expert, load_expert, shipped_expert
+from ..fileio import temp_dir
 from ..pipelines import default_cache_dir
 from ..storage import ARTIFACTS_ATTR, artifact_store, resolve_artifact_location
 from .spec import DEMOS_ATTR, EXPERT_ATTR, StudySpec
@@ -109,7 +110,7 @@ def ensure_expert(
                 archive = _download(store, attr["artifact_id"], local.with_suffix(".tar.gz"))
             except ArtifactNotFound:
                 return _shipped_stand_in(study, spec, attr)
-            staging = Path(tempfile.mkdtemp(dir=local.parent, prefix=f".{local.name}."))
+            staging = temp_dir(local.parent, prefix=f".{local.name}.")
             with tarfile.open(archive) as tar:
                 tar.extractall(staging, filter="data")
             os.replace(staging, local)
