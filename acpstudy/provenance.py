@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import platform
 import subprocess
+import sys
 from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
@@ -77,6 +78,11 @@ class Provenance:
     host: str
     platform: str
     torch_threads: int = 1  #: threads of training runs (results depend on it)
+    #: the CPU and the instruction set torch dispatches to. Trained weights can differ between
+    #: machines at the same revision, versions, threads and seeds: InvertedDoublePendulum's ACP
+    #: seed 0 BC policy scored 6,062 on 2026-12-15 and 6,792 on 2026-12-17, both at 06444de (the
+    #: first machine's CPU was not recorded; since then it is)
+    cpu: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -89,4 +95,26 @@ def collect_provenance() -> Provenance:
         host=platform.node(),
         platform=platform.platform(),
         torch_threads=training_threads(),
+        cpu=cpu_description(),
     )
+
+
+def cpu_description() -> str:
+    """``"<model name> (torch AVX2)"``: /proc/cpuinfo's model and, if torch is loaded, the CPU
+    capability its kernels use; the platform's processor string elsewhere."""
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    model = model or platform.processor() or platform.machine()
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        try:
+            return f"{model} (torch {torch.backends.cpu.get_cpu_capability()})"
+        except AttributeError:  # pragma: no cover - torch < 2.1
+            pass
+    return model
