@@ -246,6 +246,8 @@ def run_pipeline(
     ``checkpoint_every`` seconds: a stopped run of the same configuration resumes from there
     (:mod:`acpstudy.checkpoints`; pretraining is short and seeded, so it runs again).
     """
+    # at the start: the revision and versions that run, not those of a checkout changed meanwhile
+    provenance = collect_provenance().to_dict()
     task, method, ppo = config.task, config.method, config.ppo_config
     seeds = stage_seeds(config.seed)
     walls: dict[str, float] = {}
@@ -354,7 +356,7 @@ def run_pipeline(
         wall_seconds=walls,
         seeds={"run": config.seed, **seeds, "expert": config.expert.seed},
         config=config.to_dict(),
-        provenance=collect_provenance().to_dict(),
+        provenance=provenance,
         expert=expert_info,
         bc=bc_report,
         bc_cache_hit=bc_cache_hit,
