@@ -18,7 +18,6 @@ training is not counted (the expert is assumed given).
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 import os
@@ -49,6 +48,7 @@ from .envs import make_vec_env
 from .errors import ConfigError, TaskError
 from .evaluation import VectorEvaluator
 from .experts import Expert, ExpertConfig, get_expert
+from .experts.targets import screen_threshold
 from .finetune import FineTuneConfig, Reporter, fine_tune
 from .methods import Method
 from .normalization import Normalizer, observation_statistics, set_observation_statistics, wrap_vec_normalize
@@ -372,29 +372,6 @@ def run_pipeline(
         _save_outputs(Path(output_dir), result, model, venv, demos)
     venv.close()
     return result
-
-
-def screen_threshold(task: TaskSpec, eval_config: EvalConfig) -> float:
-    """The mean return a screened evaluation's first episodes must reach for the full evaluation:
-    ``eval.screen_at`` of the way from the task's trivial return R_0 to G_tar; -inf (every
-    evaluation in full) without a screen or where G_tar does not lie above R_0."""
-    if not eval_config.screen:
-        return -math.inf
-    if task.target_return is None:
-        return -math.inf
-    r0 = _trivial_return(task)
-    target = float(task.target_return)
-    if not target > r0:
-        return -math.inf
-    return r0 + eval_config.screen_at * (target - r0)
-
-
-@functools.cache
-def _trivial_return(task: TaskSpec) -> float:
-    """R_0 of :func:`~acpstudy.experts.targets.trivial_return` (60 episodes, once per task and process)."""
-    from .experts.targets import trivial_return
-
-    return trivial_return(task)
 
 
 def seed_checkpointing(config: PipelineConfig, root: str | os.PathLike[str],

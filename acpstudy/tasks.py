@@ -185,16 +185,13 @@ def paper_table() -> dict[str, dict[str, float | None]]:
     return table
 
 
-#: Where the zoo's best algorithm does not train an expert here, the next best, and why.
-EXPERT_ALGO_OVERRIDES = {
-    "Ant": ("sac", "TD3, the zoo's best on Ant (5.8k), stayed below zero torques' return for 215k steps here "
-                   "(benchmarks/results/ant_td3/); SAC is the zoo's next best (4.6k)"),
-}
+#: Where the zoo's best algorithm did not train an expert here, its next best (docs/experts.md)
+EXPERT_ALGO_OVERRIDES = {"Ant": "sac"}  # TD3 stayed below zero torques for 215k steps
 
 
 def _expert_algo(name: str) -> str:
     if name in EXPERT_ALGO_OVERRIDES:
-        return EXPERT_ALGO_OVERRIDES[name][0]
+        return EXPERT_ALGO_OVERRIDES[name]
     if name.startswith("Fetch"):
         return "tqc"
     scores = {algo: _zoo_scores()[(algo, name)][0] for algo in ("ppo", *OFF_POLICY) if (algo, name) in _zoo_scores()}

@@ -42,6 +42,7 @@ def _run(args: argparse.Namespace) -> None:
     from acpstudy import pipelines
     from acpstudy.evaluation import VectorEvaluator
     from acpstudy.experts import get_expert
+    from acpstudy.experts.targets import trivial_return
     from acpstudy.methods import Method
     from acpstudy.params import make_config
     from acpstudy.provenance import collect_provenance
@@ -70,7 +71,7 @@ def _run(args: argparse.Namespace) -> None:
             return ev
 
     pipelines.VectorEvaluator = Recording  # type: ignore[misc]  # the benchmark's one seam
-    r0 = pipelines._trivial_return(task)
+    r0 = trivial_return(task)
     target = float(task.target_return)
     for seed in args.seeds:
         if (args.task, args.method, seed, args.budget) in done:

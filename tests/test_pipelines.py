@@ -184,8 +184,7 @@ def test_expert_config_is_part_of_the_result(ip_task: TaskSpec, ip_expert: Exper
 
 
 def test_a_screen_passes_screen_at_of_the_way_from_the_trivial_return_to_g_tar(ip_task: TaskSpec) -> None:
-    from acpstudy.experts.targets import trivial_return
-    from acpstudy.pipelines import screen_threshold
+    from acpstudy.experts.targets import screen_threshold, trivial_return
 
     assert screen_threshold(ip_task, EvalConfig()) == -np.inf  # no screen: every evaluation in full
     r0 = trivial_return(ip_task)

@@ -21,6 +21,7 @@ actions alone (-42.9) was an "expert" worse than zero torques (-13.1)
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,13 +30,14 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from ..config import check_fraction
+from ..config import EvalConfig, check_fraction
 from ..discrete import middle_action
 from ..errors import ConfigError
 from ..evaluation import VectorEvaluator
 from ..tasks import TaskSpec
 
-__all__ = ["ExpertWindow", "centre_return", "expert_target", "expert_window", "random_return", "trivial_return"]
+__all__ = ["ExpertWindow", "centre_return", "expert_target", "expert_window", "random_return", "screen_threshold",
+           "trivial_return"]
 
 
 def random_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
@@ -138,3 +140,24 @@ def expert_window(
 def expert_target(task: TaskSpec, fraction: float, *, baseline: Callable[[], float] | None = None) -> float:
     """``G_exp = R_0 + c (G_tar - R_0)``, the window's lower edge."""
     return expert_window(task, fraction, min(0.1, 1.0 - fraction) or 1e-9, baseline=baseline).low
+
+
+def screen_threshold(task: TaskSpec, eval_config: EvalConfig) -> float:
+    """The mean return a screened evaluation's first episodes must reach for the full evaluation:
+    ``eval.screen_at`` of the way from the task's trivial return R_0 to G_tar; -inf (every
+    evaluation in full) without a screen or where G_tar does not lie above R_0."""
+    if not eval_config.screen:
+        return -math.inf
+    if task.target_return is None:
+        return -math.inf
+    r0 = _trivial_return(task)
+    target = float(task.target_return)
+    if not target > r0:
+        return -math.inf
+    return r0 + eval_config.screen_at * (target - r0)
+
+
+@functools.cache
+def _trivial_return(task: TaskSpec) -> float:
+    """:func:`trivial_return` (60 episodes), once per task and process."""
+    return trivial_return(task)

@@ -35,6 +35,7 @@ from ..records import SeedCurve, SeedResult, SeedSummary
 from ..storage import StorageOptions, open_storage, redact
 from ..storage.queries import best_trial, trial_counts
 from ..study.names import EXPERT_ATTR, SPEC_ATTR
+from .targets import one_target_per_task
 
 if TYPE_CHECKING:
     from ..study.spec import StudySpec
@@ -146,40 +147,6 @@ def reeval_name(study: str, trial: int) -> str:
     return f"{study}.reeval-t{trial}"
 
 
-def _one_target_per_task(specs: dict[str, StudyInfo], problems: list[str]) -> dict[str, StudyInfo]:
-    """A task's row compares its methods at one G_tar. Where the task's studies ran to different
-    targets (a target the registry has changed since, say), those at the task's current G_tar
-    (``acpstudy tasks``) stay and each other one is left out and named."""
-    from ..tasks import registry
-
-    by_task: dict[str, list[str]] = {}
-    for name, spec in specs.items():
-        by_task.setdefault(spec.task, []).append(name)
-    keep = dict(specs)
-    for task, names in sorted(by_task.items()):
-        targets = {specs[n].target for n in names}
-        if len(targets) <= 1:
-            continue
-        known = registry().get(task)
-        current = None if known is None else known.target_return
-        if current is None or not any(_same_target(specs[n].target, current) for n in names):
-            shown = ", ".join(sorted(f"{t:g}" for t in targets if t is not None))
-            problems.append(f"{task}: its studies ran to different G_tar ({shown}); its row mixes them")
-            continue
-        for n in sorted(names):
-            target = specs[n].target
-            if not _same_target(target, current):
-                del keep[n]
-                shown = "none" if target is None else f"{target:g}"
-                problems.append(f"study {n}: ran to G_tar {shown}, not {task}'s current {current:g}; "
-                                "left out of the tables")
-    return keep
-
-
-def _same_target(a: float | None, b: float) -> bool:
-    return a is not None and math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-9)
-
-
 def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Collection:
     """Every usable result in the storage (of ``tasks`` only, if given); problems are recorded,
     never raised."""
@@ -205,7 +172,7 @@ def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Coll
         if not specs:
             out.problems.append(f"no studies of {', '.join(sorted(wanted))} in {out.storage} "
                                 f"(its tasks: {', '.join(present) or 'none'})")
-    specs = _one_target_per_task(specs, out.problems)
+    specs = one_target_per_task(specs, out.problems)
     out.studies = specs
     if not specs:
         out.problems.append(f"no acpstudy studies in {out.storage}")
