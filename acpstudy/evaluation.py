@@ -7,7 +7,7 @@ batch of still-running episodes (DESIGN.md measured 29-116 µs per step this way
 231-383 µs through SB3's ``evaluate_policy``; ``benchmarks/`` re-measures it).
 
 Even so, on a 1,000-step task evaluated every 2,000 training steps the evaluations took 47% of
-fine-tuning's time (HalfCheetah, NP, ``benchmarks/results/eval_screen/``). A *screened*
+fine-tuning's time (HalfCheetah, NP; 77% on InvertedDoublePendulum, docs/measured.md). A *screened*
 evaluation runs the first ``screen`` of its episodes and the rest only when their mean reaches a
 threshold: a point far below the target costs ``screen`` episodes, and a point that runs in full
 starts its episodes from the same seeds as an unscreened evaluation.

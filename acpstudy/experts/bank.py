@@ -51,8 +51,10 @@ class BankEntry:
     @property
     def in_window(self) -> bool | None:
         i, x = self.info, self.normalised
-        if i is None or x is None:
-            return None if i is None else False
+        if i is None:
+            return None
+        if x is None:  # G_tar no longer lies above the record's R_0
+            return False
         w = i.window or {}
         if "fraction" not in w or "width" not in w:
             return i.in_window

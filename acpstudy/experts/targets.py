@@ -146,9 +146,7 @@ def screen_threshold(task: TaskSpec, eval_config: EvalConfig) -> float:
     """The mean return a screened evaluation's first episodes must reach for the full evaluation:
     ``eval.screen_at`` of the way from the task's trivial return R_0 to G_tar; -inf (every
     evaluation in full) without a screen or where G_tar does not lie above R_0."""
-    if not eval_config.screen:
-        return -math.inf
-    if task.target_return is None:
+    if not eval_config.screen or task.target_return is None:
         return -math.inf
     r0 = _trivial_return(task)
     target = float(task.target_return)
