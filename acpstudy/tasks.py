@@ -185,8 +185,8 @@ def paper_table() -> dict[str, dict[str, float | None]]:
     return table
 
 
-#: Where the zoo's best algorithm did not train an expert here, its next best (docs/experts.md)
-EXPERT_ALGO_OVERRIDES = {"Ant": "sac"}  # TD3 stayed below zero torques for 215k steps
+#: Where the zoo's best algorithm did not train an expert here, another of its algorithms (docs/experts.md)
+EXPERT_ALGO_OVERRIDES = {"Ant": "sac", "Swimmer": "ppo"}  # TD3 did not learn (215k; 56k steps)
 
 
 def _expert_algo(name: str) -> str:
