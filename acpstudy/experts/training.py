@@ -6,7 +6,7 @@ point where SB3 and SBX models hold no half-done work:
 
 * below the window: keep an in-memory snapshot to come back to, and now and then a disk snapshot
   to resume from; evaluate every update (PPO) or every 1,000 steps (off-policy) once the return
-  is within 0.2 of the window, coarser before;
+  is within 0.2 of the window, coarser before (every 4th update; every 2,000 steps);
 * in the window on the quick evaluation (30 episodes): re-evaluate on ``final_episodes`` (100)
   fresh episodes; in the window again, stop: that actor is the expert;
 * above it: step back to the last snapshot below and go on with evaluations twice as dense (the
@@ -72,7 +72,9 @@ class SearchSettings:
         if recipe.off_policy:
             base, near, low = eval_every or 2000, min(eval_every or 1000, 1000), 250
         else:
-            base, near, low = eval_every or max(rollout, 2048), rollout, rollout
+            # far below: every 4th update, at least 2,048 steps (30 evaluation episodes of 1,000
+            # steps cost 15x an update of 2,048: Ant's expert trained at 70 steps/s evaluating each)
+            base, near, low = eval_every or max(4 * rollout, 2048), rollout, rollout
         return cls(
             eval_every=base, eval_near=min(near, base), eval_min=min(low, near, base), eval_episodes=eval_episodes,
             final_episodes=final_episodes,
