@@ -122,8 +122,9 @@ def critic_stage(
         # Every rollout state's return is cut short by more than tau: none is a fair target.
         log.warning(
             "ACP on %s: none of the %d rollout steps has a return within tau of its true value "
-            "(cut %d steps after it at most, %d needed); the critic stays untrained",
-            task.env_id, len(rollouts), len(rollouts), config.min_tail,
+            "(cut %d steps after it at most, %d needed); the critic stays untrained (roll out more "
+            "than %d steps with --n-rol, or raise --tau, or --no-extended-step-limit)",
+            task.env_id, len(rollouts), len(rollouts), config.min_tail, config.min_tail,
         )
     return CriticStage(len(rollouts), report, targets.summary(), normalizer.ret_rms, auto, eval_steps, walls)
 

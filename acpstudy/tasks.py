@@ -186,7 +186,7 @@ def paper_table() -> dict[str, dict[str, float | None]]:
 
 
 #: Where the zoo's best algorithm did not train an expert here, another of its algorithms (docs/experts.md)
-EXPERT_ALGO_OVERRIDES = {"Ant": "sac", "Swimmer": "ppo"}  # TD3 did not learn (215k; 56k steps)
+EXPERT_ALGO_OVERRIDES = {"Ant": "ppo", "Swimmer": "ppo"}  # TD3, SAC did not (docs/experts.md)
 
 
 def _expert_algo(name: str) -> str:

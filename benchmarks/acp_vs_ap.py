@@ -10,6 +10,7 @@ each task's reduction of ACP against AP what might explain it:
 * how close BC starts: the step-0 return of AP and of ACP, normalised (R - R_trivial) /
   (G_tar - R_trivial) with the expert window's R_trivial (1.0 = at G_tar);
 * the critic's fit: its explained variance on held-out rollout episodes (mean over seeds);
+  "untrained" where n_rol <= T_ext - T, so that no rollout return was within tau of its value;
 * the expert's normalised return (``acpstudy experts``).
 
 A reduction is the strict one where both methods reached G_tar on every seed, else the penalised
@@ -87,6 +88,9 @@ def main() -> None:
 
         t_ext = _num(row, "acp_t_ext")
         ev = _num(row, "acp_critic_heldout_ev")
+        n_rol = _num(row, "acp_n_rol")
+        # no rollout state's return within tau: the critic stayed untrained (Swimmer, gamma 0.9999)
+        untrained = ev is None and t_ext is not None and n_rol is not None and n_rol <= t_ext - task.time_limit
         strict = _num(row, "reduction_vs_ap")
         both = row.get("acp_reached") == "true" and row.get("ap_reached") == "true"
         red = f"{strict:.1f}%" if both and strict is not None else f"{_num(row, 'penalised_reduction_vs_ap'):.1f}% pen."
@@ -97,7 +101,7 @@ def main() -> None:
         lines.append(
             f"| {task.name} | {task.time_limit} | {'' if ends is None else f'{ends:.0%}'} | "
             f"{'' if t_ext is None else f'{t_ext - task.time_limit:,.0f}'} | {norm('ap_step0_return')} | "
-            f"{norm('acp_step0_return')} | {'' if ev is None else f'{ev:.2f}'} | "
+            f"{norm('acp_step0_return')} | {'untrained' if untrained else '' if ev is None else f'{ev:.2f}'} | "
             f"{'' if info is None else f'{info.normalised:.2f}'} | {red} |")
     text = "\n".join([__doc__.split("\n\n")[0], "", *lines]) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
