@@ -185,8 +185,8 @@ def paper_table() -> dict[str, dict[str, float | None]]:
     return table
 
 
-#: Where the zoo's best algorithm did not train an expert here, another of its algorithms (docs/experts.md)
-EXPERT_ALGO_OVERRIDES = {"Ant": "ppo", "Swimmer": "ppo"}  # TD3, SAC did not (docs/experts.md)
+#: Where the zoo's best algorithm did not train an expert here, PPO, whose score is the G_tar (docs/experts.md)
+EXPERT_ALGO_OVERRIDES = {"Ant": "ppo", "Swimmer": "ppo"}
 
 
 def _expert_algo(name: str) -> str:

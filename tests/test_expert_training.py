@@ -48,7 +48,6 @@ def test_the_window_is_normalised_between_a_trivial_return_and_the_target() -> N
         expert_window(ip, 0.65, 0.5)
 
 
-
 def test_ppo_experts_far_below_the_window_are_evaluated_every_fourth_update_at_least_every_2048_steps() -> None:
     from acpstudy.experts.recipe import recipe
     from acpstudy.experts.training import SearchSettings
@@ -61,6 +60,7 @@ def test_ppo_experts_far_below_the_window_are_evaluated_every_fourth_update_at_l
     assert (ant.eval_every, ant.eval_near, ant.eval_min) == (8192, 2048, 2048)
     ip = settings(IP, 32)  # small rollouts keep their 2,048 steps far below, every update near
     assert (ip.eval_every, ip.eval_near, ip.eval_min) == (2048, 32, 32)
+
 
 @pytest.mark.slow  # a real expert training (about 27 s here)
 def test_an_expert_that_jumps_past_the_window_is_stepped_back(tmp_path: Path) -> None:
