@@ -196,6 +196,34 @@ def test_a_her_replay_buffer_survives_a_snapshot(tmp_path: Path) -> None:
     b.replay_buffer.sample(16)  # HER samples virtual goals from the restored episodes
 
 
+@pytest.mark.parametrize("steps", [300, 450])  # the buffer partly filled; wrapped around
+def test_a_replay_buffer_snapshot_keeps_next_observations_only_at_episode_ends(tmp_path: Path, steps: int) -> None:
+    """Ant's buffer (27 MB for 52k steps) is committed to resume on another machine: the next
+    observations, within an episode the following step's observations, are stored once."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from acpstudy.experts.snapshots import load_buffer, save_buffer
+
+    def model() -> SAC:  # random actions end InvertedPendulum's episodes within a few steps
+        return SAC("MlpPolicy", make_vec_env("InvertedPendulum-v5", n_envs=2, seed=0), buffer_size=400,
+                   learning_starts=10_000, seed=0, policy_kwargs={"net_arch": [8]}, device="cpu")
+
+    a = model()
+    a.learn(steps)
+    save_buffer(a.replay_buffer, tmp_path / "buffer.npz")
+    b = model()
+    load_buffer(b.replay_buffer, tmp_path / "buffer.npz")
+    old, new = a.replay_buffer, b.replay_buffer
+    assert (new.pos, new.full) == (old.pos, old.full) == (steps // 2 % 200, steps > 400)
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        assert np.array_equal(getattr(new, name), getattr(old, name)), name
+    with np.load(tmp_path / "buffer.npz") as f:
+        assert "next_observations" not in f.files
+        episode_ends = int(old.dones[: old.buffer_size if old.full else old.pos].sum())
+        assert 0 < len(f["__next_rows"]) <= episode_ends + 2  # and the newest step of each environment
+
+
 def test_a_saved_expert_folder_is_readable_by_others(ip_expert: Expert, tmp_path: Path) -> None:
     from acpstudy.experts.store import save_atomically
 

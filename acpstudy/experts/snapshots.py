@@ -9,7 +9,8 @@ HER's episode bookkeeping is reset with it. A buffer that wrapped around since t
 what the overshooting path wrote over its oldest entries (buffers here are larger than budgets).
 
 A disk snapshot is a folder: ``model.zip`` (SB3's own save, optimiser states included),
-``buffer.npz`` (only the filled part of the replay buffer, compressed; optional on resume),
+``buffer.npz`` (only the filled part of the replay buffer, compressed, next observations only at
+episode ends; optional on resume),
 ``vecnormalize.pkl`` and ``state.json`` (the search state). It is written to a temporary folder and
 renamed into place, so a killed process leaves the previous snapshot intact.
 """
@@ -115,13 +116,52 @@ def _rewind_buffer(buffer: Any, pos: int, full: bool) -> None:
 _BUFFER_SCALARS = ("pos", "full")
 
 
+def _successors(buffer: Any, n: int) -> np.ndarray:
+    """Where each filled slot's successor (the next step of the same environment) is stored: its
+    index, or -1 for the newest slot, whose next step is not written yet."""
+    nxt: np.ndarray = (np.arange(n) + 1) % int(buffer.buffer_size)
+    nxt[(int(buffer.pos) - 1) % buffer.buffer_size if buffer.full else n - 1] = -1
+    return nxt
+
+
+def _compact_next(buffer: Any, n: int) -> dict[str, np.ndarray] | None:
+    """A plain buffer's ``next_observations`` without what ``observations`` already holds: within
+    an episode the next observation of step i is the observation of step i + 1, so only the rows
+    where they differ (episode ends, the newest step) are kept. Exact; halves Ant's snapshot."""
+    obs, nxt_obs = buffer.observations, getattr(buffer, "next_observations", None)
+    if n == 0 or not isinstance(obs, np.ndarray) or not isinstance(nxt_obs, np.ndarray) or obs.shape != nxt_obs.shape:
+        return None
+    succ = _successors(buffer, n)
+    same = np.zeros(nxt_obs[:n].shape[:2], dtype=bool)  # (steps, environments)
+    has = succ >= 0
+    if has.any():
+        same[has] = (nxt_obs[:n][has] == obs[succ[has]]).reshape(int(has.sum()), obs.shape[1], -1).all(axis=2)
+    return {"__next_differs": ~same, "__next_rows": nxt_obs[:n][~same]}
+
+
+def _expand_next(buffer: Any, n: int, differs: np.ndarray, rows: np.ndarray) -> None:
+    succ = _successors(buffer, n)
+    target = buffer.next_observations
+    if differs.shape != target[:n].shape[:2] or rows.shape[1:] != target.shape[2:]:
+        raise ExpertError(f"replay buffer does not fit the model's (next_observations: {rows.shape})")
+    has = succ >= 0
+    target[:n][has] = buffer.observations[succ[has]]
+    target[:n][differs] = rows
+
+
 def save_buffer(buffer: Any, path: Path) -> None:
-    """The filled part of an SB3 replay buffer (plain, dict or HER) as a compressed ``.npz``."""
+    """The filled part of an SB3 replay buffer (plain, dict or HER) as a compressed ``.npz``; a
+    plain buffer's next observations only where they are not the following step's observations."""
     n = buffer.buffer_size if buffer.full else int(buffer.pos)
     arrays: dict[str, np.ndarray] = {"__pos": np.array(buffer.pos), "__full": np.array(buffer.full)}
+    compact = _compact_next(buffer, n)
+    if compact is not None:
+        arrays.update(compact)
     for name, value in vars(buffer).items():
         if isinstance(value, np.ndarray) and value.dtype == object:
             continue  # HER's per-step info dicts: a pickle, which a snapshot never loads; resumed as {}
+        if compact is not None and name == "next_observations":
+            continue
         if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == buffer.buffer_size:
             arrays[name] = value[:n]
         elif isinstance(value, dict) and value and all(isinstance(v, np.ndarray) for v in value.values()):
@@ -156,6 +196,9 @@ def load_buffer(buffer: Any, path: Path) -> None:
                 raise ExpertError(f"replay buffer {str(path)!r} does not fit the model's ({name}: {data.shape})")
             target[: data.shape[0]] = data
         buffer.pos, buffer.full = int(f["__pos"]), bool(f["__full"])
+        if "__next_differs" in f.files:  # after the observations: the next ones are made from them
+            n = buffer.buffer_size if buffer.full else int(buffer.pos)
+            _expand_next(buffer, n, f["__next_differs"], f["__next_rows"])
 
 
 # -- the snapshot folder -----------------------------------------------------------------------
