@@ -185,8 +185,8 @@ def paper_table() -> dict[str, dict[str, float | None]]:
     return table
 
 
-#: Where the zoo's best algorithm did not train an expert here, PPO, whose score is the G_tar (docs/experts.md)
-EXPERT_ALGO_OVERRIDES = {"Ant": "ppo", "Swimmer": "ppo"}
+#: Where the zoo's best algorithm did not train an expert here: the next best (Ant) or PPO (docs/experts.md)
+EXPERT_ALGO_OVERRIDES = {"Ant": "sac", "Swimmer": "ppo"}
 
 
 def _expert_algo(name: str) -> str:

@@ -39,7 +39,7 @@ def test_target_return_rule(env_id: str, target: float | None, source: str) -> N
     [
         ("Hopper-v5", "tqc"),
         ("Walker2d-v5", "td3"),
-        ("Ant-v5", "ppo"),  # overridden: TD3 and SAC did not train here (EXPERT_ALGO_OVERRIDES)
+        ("Ant-v5", "sac"),  # overridden: TD3 did not train here, nor PPO (EXPERT_ALGO_OVERRIDES)
         ("Swimmer-v5", "ppo"),  # overridden: TD3 (gamma 0.9999) did not learn here
         ("InvertedPendulum-v5", "ppo"),
         ("Reacher-v5", "ppo"),
