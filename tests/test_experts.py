@@ -193,6 +193,11 @@ def test_a_her_replay_buffer_survives_a_snapshot(tmp_path: Path) -> None:
     assert np.array_equal(b.replay_buffer.observations["observation"][:120],
                           a.replay_buffer.observations["observation"][:120])
     assert np.array_equal(b.replay_buffer.ep_length[:120], a.replay_buffer.ep_length[:120])
+    for key, value in a.replay_buffer.next_observations.items():  # stored at episode ends only
+        assert np.array_equal(b.replay_buffer.next_observations[key], value), key
+    with np.load(tmp_path / "buffer.npz") as f:
+        assert not any(name.startswith("next_observations") for name in f.files)
+        assert len(f["__next_rows//observation"]) == 3  # two episode ends and the newest step
     b.replay_buffer.sample(16)  # HER samples virtual goals from the restored episodes
 
 

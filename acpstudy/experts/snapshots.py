@@ -124,49 +124,64 @@ def _successors(buffer: Any, n: int) -> np.ndarray:
     return nxt
 
 
-def _compact_next(buffer: Any, n: int) -> dict[str, np.ndarray] | None:
-    """A plain buffer's ``next_observations`` without what ``observations`` already holds: within
-    an episode the next observation of step i is the observation of step i + 1, so only the rows
-    where they differ (episode ends, the newest step) are kept. Exact; halves Ant's snapshot."""
-    obs, nxt_obs = buffer.observations, getattr(buffer, "next_observations", None)
-    if n == 0 or not isinstance(obs, np.ndarray) or not isinstance(nxt_obs, np.ndarray) or obs.shape != nxt_obs.shape:
-        return None
-    succ = _successors(buffer, n)
-    same = np.zeros(nxt_obs[:n].shape[:2], dtype=bool)  # (steps, environments)
-    has = succ >= 0
-    if has.any():
-        same[has] = (nxt_obs[:n][has] == obs[succ[has]]).reshape(int(has.sum()), obs.shape[1], -1).all(axis=2)
-    return {"__next_differs": ~same, "__next_rows": nxt_obs[:n][~same]}
+def _observation_pairs(buffer: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """(observations, next observations) of a plain buffer (key "") or per key of a dict/HER one."""
+    obs, nxt = buffer.observations, getattr(buffer, "next_observations", None)  # None: memory-optimised
+    if isinstance(obs, np.ndarray) and isinstance(nxt, np.ndarray):
+        return {"": (obs, nxt)} if obs.shape == nxt.shape else {}
+    if isinstance(obs, dict) and isinstance(nxt, dict):
+        return {f"//{k}": (obs[k], nxt[k]) for k in obs if k in nxt and obs[k].shape == nxt[k].shape}
+    return {}
 
 
-def _expand_next(buffer: Any, n: int, differs: np.ndarray, rows: np.ndarray) -> None:
+def _compact_next(buffer: Any, n: int) -> dict[str, np.ndarray]:
+    """The next observations without what the observations already hold: within an episode the
+    next observation of step i is the observation of step i + 1, so only the rows where they
+    differ (episode ends, the newest step) are kept. Exact; halves Ant's snapshot."""
+    arrays: dict[str, np.ndarray] = {}
+    if n == 0:
+        return arrays
     succ = _successors(buffer, n)
-    target = buffer.next_observations
-    if differs.shape != target[:n].shape[:2] or rows.shape[1:] != target.shape[2:]:
-        raise ExpertError(f"replay buffer does not fit the model's (next_observations: {rows.shape})")
     has = succ >= 0
-    target[:n][has] = buffer.observations[succ[has]]
-    target[:n][differs] = rows
+    for key, (obs, nxt_obs) in _observation_pairs(buffer).items():
+        same = np.zeros(nxt_obs[:n].shape[:2], dtype=bool)  # (steps, environments)
+        if has.any():
+            same[has] = (nxt_obs[:n][has] == obs[succ[has]]).reshape(int(has.sum()), obs.shape[1], -1).all(axis=2)
+        arrays[f"__next_differs{key}"], arrays[f"__next_rows{key}"] = ~same, nxt_obs[:n][~same]
+    return arrays
+
+
+def _expand_next(buffer: Any, n: int, f: Any) -> None:
+    succ = _successors(buffer, n)
+    has = succ >= 0
+    for key, (obs, target) in _observation_pairs(buffer).items():
+        if f"__next_differs{key}" not in f.files:
+            continue
+        differs, rows = f[f"__next_differs{key}"], f[f"__next_rows{key}"]
+        if differs.shape != target[:n].shape[:2] or rows.shape[1:] != target.shape[2:]:
+            raise ExpertError(f"replay buffer does not fit the model's (next_observations{key}: {rows.shape})")
+        target[:n][has] = obs[succ[has]]
+        target[:n][differs] = rows
 
 
 def save_buffer(buffer: Any, path: Path) -> None:
-    """The filled part of an SB3 replay buffer (plain, dict or HER) as a compressed ``.npz``; a
-    plain buffer's next observations only where they are not the following step's observations."""
+    """The filled part of an SB3 replay buffer (plain, dict or HER) as a compressed ``.npz``; the
+    next observations only where they are not the following step's observations."""
     n = buffer.buffer_size if buffer.full else int(buffer.pos)
     arrays: dict[str, np.ndarray] = {"__pos": np.array(buffer.pos), "__full": np.array(buffer.full)}
     compact = _compact_next(buffer, n)
-    if compact is not None:
-        arrays.update(compact)
+    arrays.update(compact)
     for name, value in vars(buffer).items():
         if isinstance(value, np.ndarray) and value.dtype == object:
             continue  # HER's per-step info dicts: a pickle, which a snapshot never loads; resumed as {}
-        if compact is not None and name == "next_observations":
+        if name == "next_observations" and "__next_rows" in compact:
             continue
         if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == buffer.buffer_size:
             arrays[name] = value[:n]
         elif isinstance(value, dict) and value and all(isinstance(v, np.ndarray) for v in value.values()):
             for key, v in value.items():
-                if v.shape[0] == buffer.buffer_size:
+                compacted = name == "next_observations" and f"__next_rows//{key}" in compact
+                if v.shape[0] == buffer.buffer_size and not compacted:
                     arrays[f"{name}//{key}"] = v[:n]
         elif name == "_current_ep_start":
             arrays[name] = np.asarray(value)
@@ -196,9 +211,8 @@ def load_buffer(buffer: Any, path: Path) -> None:
                 raise ExpertError(f"replay buffer {str(path)!r} does not fit the model's ({name}: {data.shape})")
             target[: data.shape[0]] = data
         buffer.pos, buffer.full = int(f["__pos"]), bool(f["__full"])
-        if "__next_differs" in f.files:  # after the observations: the next ones are made from them
-            n = buffer.buffer_size if buffer.full else int(buffer.pos)
-            _expand_next(buffer, n, f["__next_differs"], f["__next_rows"])
+        # after the observations: the next ones are made from them
+        _expand_next(buffer, buffer.buffer_size if buffer.full else int(buffer.pos), f)
 
 
 # -- the snapshot folder -----------------------------------------------------------------------
