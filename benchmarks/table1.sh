@@ -126,8 +126,11 @@ for task in $SWEEPS; do  # Fig. 3: n_rol (ACP) and n_exp (AP, the BC policy's st
   [[ " $shipped " == *" $task "* ]] || continue
   for over in n_rol n_exp; do
     echo "== $task sweep over $over ($(date -u +%FT%TZ))"
+    # n_exp: the BC policy's step-0 return, the sweep's own budget of 1 step (BUDGET would run AP to G_tar)
+    budget=(--budget "$BUDGET")
+    [ "$over" = n_exp ] && budget=()
     "$BIN/acpstudy" study sweep --task "$task" --over "$over" --storage "$STORAGE" --workers "$WORKERS" \
-      --budget "$BUDGET" $(eval_flags "$task")
+      "${budget[@]}" $(eval_flags "$task")
     checkpoint
   done
 done
