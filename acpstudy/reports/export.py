@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import optuna
 
 from ..errors import DataError
@@ -99,6 +100,7 @@ def export(
             report.files += F.save_matplotlib(fig, out_dir / "figures")
     if collection.sweeps:
         report.files.append(_write(out_dir / "sweeps.json", json.dumps(_sweep_data(collection), indent=2) + "\n"))
+        report.files.append(_write(out_dir / "sweeps.md", sweeps_markdown(collection)))
     report.files.append(_write(out_dir / "report.json", json.dumps(_provenance(report, storage_url), indent=2,
                                                                     default=str) + "\n"))
     if dashboard:
@@ -124,6 +126,30 @@ def _figures(table: Table, collection: Collection, abl: list[Any], problems: lis
 def _sweep_data(collection: Collection) -> list[dict[str, Any]]:
     return [{"study": s.study, "task": s.task, "method": s.method, "parameter": s.parameter, "target": s.target,
              "points": [{"value": v, "per_seed": list(recs)} for v, recs in s.points]} for s in collection.sweeps]
+
+
+def sweeps_markdown(collection: Collection) -> str:
+    """The Fig. 3 sweeps as tables: per grid value the seeds' BC return (n_exp; also as the
+    figure's fraction of G_tar) or n_tot (n_rol), mean and range."""
+    out = ["Fig. 3 sweeps (`sweeps.json` holds every record; figures: `figures/sweep-*.png`).", ""]
+    for sw in sorted(collection.sweeps, key=lambda s: (s.parameter, s.task)):
+        bc = sw.parameter == "n_exp"
+        what = "BC return at step 0" if bc else "n_tot (thousands; a missed seed at its budget)"
+        out += [f"**{sw.task}, {sw.method.upper()} over {sw.parameter}** (G_tar {sw.target:.4g}; {what})", "",
+                f"| {sw.parameter} | seeds | mean | range |" + (" mean / G_tar |" if bc else " reached |"),
+                "|---:|---:|---:|---:|---:|"]
+        for value, recs in sw.points:
+            if bc:
+                xs = np.asarray([r["initial_return"] for r in recs if r.get("initial_return") is not None], float)
+            else:
+                xs = np.asarray([r.get("value", r["n_tot"]) for r in recs], float) / 1000
+            if not len(xs):
+                continue
+            last = (f"{float(F.normalised_return(xs, sw.task, sw.target).mean()):.2f}" if bc
+                    else f"{sum(bool(r.get('reached')) for r in recs)}/{len(recs)}")
+            out.append(f"| {value:,.0f} | {len(xs)} | {xs.mean():,.4g} | {xs.min():,.4g} to {xs.max():,.4g} | {last} |")
+        out.append("")
+    return "\n".join(out)
 
 
 def _provenance(report: ExportReport, storage_url: str | None) -> dict[str, Any]:

@@ -23,8 +23,8 @@ from .collect import MethodResult, SweepResult
 from .paper import PAPER_KEYS
 from .table import Table
 
-__all__ = ["Figure", "Series", "ablation_figure", "learning_curves", "paper_figure", "reduction_figure",
-           "sweep_figure"]
+__all__ = ["Figure", "Series", "ablation_figure", "learning_curves", "normalised_return", "paper_figure",
+           "reduction_figure", "sweep_figure"]
 
 COLORS = {name: v.color for name, v in METHODS.items()}
 
@@ -158,7 +158,7 @@ def ablation_figure(rows: list[AblationRow]) -> Figure | None:
                   categories=cats)
 
 
-def _normalised(values: np.ndarray, task: str, target: float) -> np.ndarray:
+def normalised_return(values: np.ndarray, task: str, target: float) -> np.ndarray:
     """Return as a fraction of G_tar (positive targets), else of the way to G_tar from a trivial policy.
 
     The same normalisation as the expert target, so that the 0.65 line is G_exp.
@@ -178,7 +178,7 @@ def sweep_figure(sweep: SweepResult) -> Figure:
     if sweep.parameter == "n_exp":
         per = [np.asarray([s["initial_return"] for s in recs if s.get("initial_return") is not None], float)
                for _, recs in sweep.points]
-        per = [_normalised(p, sweep.task, sweep.target) for p in per]
+        per = [normalised_return(p, sweep.task, sweep.target) for p in per]
         ylabel, title = "BC return / G_tar", f"{_name(sweep.task)}: return after BC over n_exp"
         hlines: tuple[tuple[float, str], ...] = ((1.0, "G_tar"), (0.65, "G_exp = 0.65 G_tar"))
         highlight = None

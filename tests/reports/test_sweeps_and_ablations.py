@@ -39,6 +39,9 @@ def test_rollout_and_expert_sweeps(tmp_path: Path, cache_dir: Path, ip_expert,
     assert [p["value"] for p in sweeps["n_exp"]["points"]] == [30, 1000]
     returns = [p["per_seed"][0]["initial_return"] for p in sweeps["n_exp"]["points"]]
     assert returns[1] > returns[0]  # BC on 1000 expert steps beats BC on 30
+    tables = (tmp_path / "r" / "sweeps.md").read_text()  # the same records as tables, per grid value
+    assert "InvertedPendulum-v5, AP over n_exp" in tables and "InvertedPendulum-v5, ACP over n_rol" in tables
+    assert f"| 1,000 | 1 | {returns[1]:,.4g} |" in tables
     for name in ("sweep-invertedpendulum-n-rol", "sweep-invertedpendulum-n-exp"):
         assert (tmp_path / "r" / "figures" / f"{name}.png").stat().st_size > 1000
 
