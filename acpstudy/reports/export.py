@@ -131,7 +131,9 @@ def _sweep_data(collection: Collection) -> list[dict[str, Any]]:
 def sweeps_markdown(collection: Collection) -> str:
     """The Fig. 3 sweeps as tables: per grid value the seeds' BC return (n_exp; also as the
     figure's fraction of G_tar) or n_tot (n_rol), mean and range."""
-    out = ["Fig. 3 sweeps (`sweeps.json` holds every record; figures: `figures/sweep-*.png`).", ""]
+    out = ["Fig. 3 sweeps (`sweeps.json` holds every record; figures: `figures/sweep-*.png`). \"mean / G_tar\""
+           " is the figure's normalisation: for a target at or below zero, the fraction of the way from the"
+           " trivial return to G_tar.", ""]
     for sw in sorted(collection.sweeps, key=lambda s: (s.parameter, s.task)):
         bc = sw.parameter == "n_exp"
         what = "BC return at step 0" if bc else "n_tot (thousands; a missed seed at its budget)"
