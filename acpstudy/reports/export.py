@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import optuna
 
 from ..errors import DataError
@@ -140,11 +139,7 @@ def sweeps_markdown(collection: Collection) -> str:
         out += [f"**{sw.task}, {sw.method.upper()} over {sw.parameter}** (G_tar {sw.target:.4g}; {what})", "",
                 f"| {sw.parameter} | seeds | mean | range |" + (" mean / G_tar |" if bc else " reached |"),
                 "|---:|---:|---:|---:|---:|"]
-        for value, recs in sw.points:
-            if bc:
-                xs = np.asarray([r["initial_return"] for r in recs if r.get("initial_return") is not None], float)
-            else:
-                xs = np.asarray([r.get("value", r["n_tot"]) for r in recs], float) / 1000
+        for (value, recs), xs in zip(sw.points, F.sweep_values(sw)):
             if not len(xs):
                 continue
             last = (f"{float(F.normalised_return(xs, sw.task, sw.target).mean()):.2f}" if bc

@@ -24,7 +24,7 @@ from .paper import PAPER_KEYS
 from .table import Table
 
 __all__ = ["Figure", "Series", "ablation_figure", "learning_curves", "normalised_return", "paper_figure",
-           "reduction_figure", "sweep_figure"]
+           "reduction_figure", "sweep_figure", "sweep_values"]
 
 COLORS = {name: v.color for name, v in METHODS.items()}
 
@@ -172,19 +172,26 @@ def normalised_return(values: np.ndarray, task: str, target: float) -> np.ndarra
     return (values - g_0) / (target - g_0)
 
 
+def sweep_values(sweep: SweepResult) -> list[np.ndarray]:
+    """Per grid point, the seeds' measured values: the BC return at step 0 (n_exp) or n_tot in
+    thousands, a missed seed at its budget (n_rol)."""
+    if sweep.parameter == "n_exp":
+        return [np.asarray([s["initial_return"] for s in recs if s.get("initial_return") is not None], float)
+                for _, recs in sweep.points]
+    return [np.asarray([s["value"] if "value" in s else s["n_tot"] for s in recs], float) / 1000
+            for _, recs in sweep.points]
+
+
 def sweep_figure(sweep: SweepResult) -> Figure:
     """Fig. 3b (n_tot over n_rol) or Fig. 3a (BC return normalised to G_tar over n_exp, log axis)."""
     x = np.asarray([v for v, _ in sweep.points], float)
+    per = sweep_values(sweep)
     if sweep.parameter == "n_exp":
-        per = [np.asarray([s["initial_return"] for s in recs if s.get("initial_return") is not None], float)
-               for _, recs in sweep.points]
         per = [normalised_return(p, sweep.task, sweep.target) for p in per]
         ylabel, title = "BC return / G_tar", f"{_name(sweep.task)}: return after BC over n_exp"
         hlines: tuple[tuple[float, str], ...] = ((1.0, "G_tar"), (0.65, "G_exp = 0.65 G_tar"))
         highlight = None
     else:
-        per = [np.asarray([s["value"] if "value" in s else s["n_tot"] for s in recs], float) / 1000
-               for _, recs in sweep.points]
         ylabel, title = "n_tot (thousands of steps)", f"{_name(sweep.task)}: n_tot over {sweep.parameter}"
         hlines = ()
         means = [p.mean() if len(p) else math.inf for p in per]
