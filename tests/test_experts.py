@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 import textwrap
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -13,14 +14,17 @@ import pytest
 from acpstudy.demonstrations import collect_demonstrations
 from acpstudy.envs import make_env
 from acpstudy.errors import ConfigError, ExpertError
+from acpstudy.evaluation import Evaluation
 from acpstudy.experts import (
     Expert,
+    ExpertWindow,
     centre_return,
     expert_target,
     load_expert,
     random_return,
     trivial_return,
 )
+from acpstudy.experts.training import confirm
 from acpstudy.tasks import TaskSpec, get_task
 
 
@@ -252,3 +256,28 @@ def test_the_bank_judges_an_expert_against_the_task_s_current_target() -> None:
     baseline = d["window"]["baseline"]
     assert old.normalised == pytest.approx((-37.69 - baseline) / (-32.9 - baseline))  # 0.78
     assert old.in_window is False and old.to_dict()["in_window"] is False
+
+
+def _batches(*means: float, std: float, n: int = 100) -> Iterator[Evaluation]:
+    """Evaluations of exactly ``means`` and ``std`` (returns mean ± std, half each)."""
+    for m in means:
+        yield Evaluation(tuple([m - std] * (n // 2) + [m + std] * (n // 2)), tuple([1000] * n))
+
+
+@pytest.mark.parametrize(
+    ("means", "episodes", "where"),
+    [
+        ((1227.0,), 100, "in"),  # in the window at once: one batch, as before pooling
+        ((1000.0, 1227.0), 100, "below"),  # 2 SE (120) clear of the window: decided, not pooled
+        ((1180.0, 1260.0), 200, "in"),  # 30 below, within 2 SE: a second batch, pooled mean 1,220
+        ((1180.0, 1160.0, 1170.0, 1175.0, 1227.0), 400, "below"),  # undecided: stops at 400 episodes
+        ((1400.0,), 100, "above"),
+    ],
+)
+def test_a_noisy_expert_is_confirmed_on_pooled_fresh_episodes(means: tuple[float, ...], episodes: int,
+                                                               where: str) -> None:
+    # Ant's window is 34 wide, its episodes' std 600: one batch of 100 has a standard error of 60.
+    window = ExpertWindow(target=1327.0, baseline=0.0, fraction=0.912, width=0.0256)  # about 1,210..1,244
+    batches = _batches(*means, std=600.0)
+    final = confirm(lambda: next(batches), window, max_episodes=400)
+    assert len(final.returns) == episodes and window.position(final.mean) == where

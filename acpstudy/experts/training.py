@@ -7,10 +7,14 @@ point where SB3 and SBX models hold no half-done work:
 * below the window: keep an in-memory snapshot to come back to, and now and then a disk snapshot
   to resume from; evaluate every update (PPO) or every 1,000 steps (off-policy) once the return
   is within 0.2 of the window, coarser before (every 4th update; every 2,000 steps);
-* in the window on the quick evaluation (30 episodes): re-evaluate on ``final_episodes`` (100)
-  fresh episodes; in the window again, stop: that actor is the expert;
-* above it: step back to the last snapshot below and go on with evaluations twice as dense (the
-  random streams are not restored, so the path differs). Each jump past is recorded.
+* in the window on the quick evaluation (30 episodes), or within one standard error of it
+  (noisy tasks: Ant's 30-episode mean has an error of 110 against a window 34 wide): confirm on
+  ``final_episodes`` (100) fresh episodes, pooled with 100 more while the pooled mean is outside
+  the window but within two standard errors of it, up to ``confirm_max`` episodes
+  (:func:`confirm`); pooled mean in the window: stop, that actor is the expert;
+* above it (the confirmation's pooled mean, or a quick evaluation clearly above): step back to
+  the last snapshot below and go on with evaluations twice as dense (the random streams are not
+  restored, so the path differs). Each jump past is recorded.
 
 A stop (SIGINT, SIGTERM) of a run with snapshots finishes the current environment step, writes a
 disk snapshot there (a PPO expert's half-collected rollout is dropped) and raises
@@ -47,7 +51,7 @@ from .recipe import Recipe, algorithm_class
 from .snapshots import MemorySnapshot, load_buffer, read_disk_snapshot, write_disk_snapshot
 from .targets import ExpertWindow
 
-__all__ = ["SearchSettings", "TrainingOutcome", "train_in_window"]
+__all__ = ["SearchSettings", "TrainingOutcome", "confirm", "train_in_window"]
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +66,7 @@ class SearchSettings:
     near: float = 0.2  #: normalised distance below c that counts as near
     eval_episodes: int = 30
     final_episodes: int = 100
+    confirm_max: int = 400  #: fresh episodes one confirmation pools at most
     snapshot_every: int = 25_000  #: path steps between disk snapshots (also every 10 minutes)
     snapshot_seconds: float = 600.0
     spend_factor: float = 3.0  #: give up after this many budgets of steps spent
@@ -80,6 +85,31 @@ class SearchSettings:
             final_episodes=final_episodes,
             snapshot_every=snapshot_every or max(5_000, min(25_000, recipe.budget // 20)),
         )
+
+
+def confirm(evaluate: Callable[[], Evaluation], window: ExpertWindow, *, max_episodes: int) -> Evaluation:
+    """Fresh evaluations of one actor, pooled until the pooled mean lies in ``window``, or its
+    interval (mean ± 2 standard errors) clears the window, or the next batch would pass
+    ``max_episodes``. The first batch alone decides when it is in the window or clearly outside,
+    so a precise task (InvertedPendulum: std 9) spends one batch, as before pooling."""
+    returns: list[float] = []
+    lengths: list[int] = []
+    while True:
+        batch = evaluate()
+        returns += batch.returns
+        lengths += batch.lengths
+        pooled = Evaluation(tuple(returns), tuple(lengths))
+        if window.position(pooled.mean) == "in" or len(returns) + len(batch.returns) > max_episodes:
+            return pooled
+        half = 2 * pooled.std / math.sqrt(len(returns))
+        if pooled.mean + half < window.low or pooled.mean - half > window.high:
+            return pooled
+
+
+def _near_window(quick: Evaluation, window: ExpertWindow) -> bool:
+    """The quick evaluation's mean ± one standard error overlaps the window."""
+    half = quick.std / math.sqrt(max(len(quick.returns), 1))
+    return quick.mean + half >= window.low and quick.mean - half <= window.high
 
 
 @dataclass
@@ -184,6 +214,10 @@ class _Run:
             ) from None
         self.model._last_obs = None  # the environments are new: reset them
         self.state = saved
+        # fresh episodes after a resume too: the evaluators' seeds follow their call count
+        history, batch = saved["history"], self.settings.final_episodes
+        self.quick.calls = len(history)
+        self.final_ev.calls = sum(-(-h.get("confirm_episodes", batch) // batch) for h in history if "confirm" in h)
         self.wall_before = float(saved.get("wall", 0.0))
         self.state["resumed_from"].append(int(self.model.num_timesteps))
         self._last_disk = (int(self.model.num_timesteps), time.perf_counter())
@@ -217,18 +251,23 @@ class _Run:
         quick = self.quick.evaluate(actor)
         where = self.window.position(quick.mean)
         entry = {"step": steps, "spent": st["spent"], "return": round(quick.mean, 4), "where": where}
-        if where == "in":
-            final = self.final_ev.evaluate(actor)
+        # a quick evaluation near but outside the window confirms at most once per eval_near steps
+        if where == "in" or (_near_window(quick, self.window) and steps >= st.get("next_confirm", 0)):
+            final = confirm(lambda: self.final_ev.evaluate(actor), self.window, max_episodes=s.confirm_max)
             where = self.window.position(final.mean)
-            entry.update(confirm=round(final.mean, 4), confirm_std=round(final.std, 4), where=where)
+            entry.update(confirm=round(final.mean, 4), confirm_std=round(final.std, 4),
+                         confirm_episodes=len(final.returns), where=where)
+            st["next_confirm"] = steps + s.eval_near
             if where == "in":
                 self.accepted = (actor, final)
                 st["steps"] = steps
         st["history"].append(entry)
         x = self.window.normalise(quick.mean)
-        confirm = f"; {s.final_episodes} fresh episodes: {entry['confirm']:.4g}" if "confirm" in entry else ""
+        confirmed = ""
+        if "confirm" in entry:
+            confirmed = f"; {entry['confirm_episodes']} fresh episodes: {entry['confirm']:.4g}"
         self._say(f"step {steps:,}: return {quick.mean:.4g} (normalised {x:.3f}; window {self.window.low:.4g}"
-                  f"..{self.window.high:.4g}{confirm}) {where}" + (" - accepted" if self.accepted else ""))
+                  f"..{self.window.high:.4g}{confirmed}) {where}" + (" - accepted" if self.accepted else ""))
         if self.accepted is not None:
             return
         if where == "above":
