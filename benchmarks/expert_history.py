@@ -1,9 +1,10 @@
 """An expert training's search history, kept when its algorithm is given up: JSON and a figure.
 
 Reads the ``state.json`` of a training's snapshot (``benchmarks/experts/.snapshots/<task>/``: every
-30-episode evaluation, the steps it resumed from, the wall time) and writes ``history.json`` (with
-the recipe's source and a note) and ``history.png`` (the evaluations against the window; dotted
-lines where the training resumed) into ``--out``. Made for ``benchmarks/results/ant_sac/`` and
+30-episode evaluation and its confirmation on fresh episodes, the steps it resumed from, the wall
+time) and writes ``history.json`` (with the recipe's source and a note) and ``history.png`` (the
+evaluations and confirmations against the window; dotted lines where the training resumed) into
+``--out``. Made for ``benchmarks/results/ant_sac/`` and
 ``swimmer_td3/``:
 
     .venv/bin/python benchmarks/expert_history.py benchmarks/experts/.snapshots/Ant-v5/state.json \\
@@ -50,6 +51,12 @@ def main() -> None:
     fig, ax = plt.subplots(figsize=(6, 3.2))
     ax.plot([e["step"] / 1e3 for e in history], [e["return"] for e in history], marker=".",
             label=f"{args.algo.upper()} ({r.backend}), 30-episode evaluations")
+    confirmed = [e for e in history if "confirm" in e]
+    if confirmed:
+        ax.errorbar([e["step"] / 1e3 for e in confirmed], [e["confirm"] for e in confirmed],
+                    yerr=[2 * e["confirm_std"] / e.get("confirm_episodes", 100) ** 0.5 for e in confirmed],
+                    fmt="o", color="tab:red", markersize=4, capsize=2,
+                    label="confirmations on fresh episodes (± 2 standard errors)")
     for step in state["resumed_from"]:
         ax.axvline(step / 1e3, color="grey", linestyle=":", linewidth=1)
     ax.axhspan(window.low, window.high, color="tab:green", alpha=0.25,
