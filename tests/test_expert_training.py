@@ -203,3 +203,47 @@ def test_the_experts_command_lists_every_paper_task() -> None:
     assert {"task", "algo", "return", "target", "normalised", "in_window", "sha256"} <= set(rows[0])
     ip = next(r for r in rows if r["task"] == IP)
     assert ip["status"] == "shipped" and ip["in_window"] and 0.65 <= ip["normalised"] <= 0.75 and ip["episodes"] >= 100
+
+
+def test_a_snapshot_without_its_buffer_refills_with_the_policy_before_updating(tmp_path: Path) -> None:
+    """A snapshot committed without its replay buffer (Ant's, 2026-12-17: refilled with uniformly
+    random actions, its SAC policy fell from 1,140 to 300): the resumed run collects
+    ``learning_starts`` steps with the trained policy and no updates, then updates again; a
+    snapshot written meanwhile keeps the recipe's gradient steps."""
+    import dataclasses
+
+    import numpy as np
+
+    from acpstudy.experts.recipe import algorithm_class, recipe
+    from acpstudy.experts.training import SearchSettings, _Run, _WindowSearch
+
+    task = get_task(IP)
+    r = dataclasses.replace(recipe(task, "sac"), backend="sb3", budget=10_000,
+                            kwargs={"learning_starts": 100, "policy_kwargs": {"net_arch": [16]}})
+    window = expert_window(task, 0.65, 0.1, baseline=lambda: 0.0)
+    never = SearchSettings(eval_every=10**6, eval_near=10**6, eval_min=10**6)  # no evaluations
+
+    def run() -> _Run:
+        return _Run(task, r, window, never, seed=0, snapshot_dir=tmp_path / "snap", progress=None,
+                    fingerprint="test")
+
+    first = run()
+    first.build()
+    first.model.learn(300, callback=_WindowSearch(first))
+    first.model.learning_starts = 5_000  # as the resumes before 2026-12-17 saved it: raised past the step
+    first.write_stop_snapshot()
+    (tmp_path / "snap" / "buffer.npz").unlink()
+
+    resumed = run()
+    resumed.build()
+    model = resumed.model
+    obs = np.linspace(-0.2, 0.2, 4 * 5, dtype=np.float32).reshape(5, 4)
+    before = model.predict(obs, deterministic=True)[0]
+    assert model.num_timesteps == 300 and model.learning_starts == 100  # the recipe's: policy actions, not random
+    model.learn(50, callback=_WindowSearch(resumed), reset_num_timesteps=False)
+    assert model.replay_buffer.pos == 50 and np.array_equal(model.predict(obs, deterministic=True)[0], before)
+    resumed.write_stop_snapshot()
+    assert algorithm_class(r.algo, r.backend).load(tmp_path / "snap" / "model.zip").gradient_steps == 1
+    assert model.gradient_steps == 0  # still collecting
+    model.learn(100, callback=_WindowSearch(resumed), reset_num_timesteps=False)
+    assert model.gradient_steps == 1 and not np.array_equal(model.predict(obs, deterministic=True)[0], before)

@@ -24,7 +24,7 @@ from acpstudy.experts import (
     random_return,
     trivial_return,
 )
-from acpstudy.experts.training import confirm
+from acpstudy.experts.targets import confirm
 from acpstudy.tasks import TaskSpec, get_task
 
 

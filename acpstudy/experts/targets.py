@@ -33,11 +33,11 @@ from gymnasium import spaces
 from ..config import EvalConfig, check_fraction
 from ..discrete import middle_action
 from ..errors import ConfigError
-from ..evaluation import VectorEvaluator
+from ..evaluation import Evaluation, VectorEvaluator
 from ..tasks import TaskSpec
 
-__all__ = ["ExpertWindow", "centre_return", "expert_target", "expert_window", "random_return", "screen_threshold",
-           "trivial_return"]
+__all__ = ["ExpertWindow", "centre_return", "confirm", "expert_target", "expert_window", "near_window",
+           "random_return", "screen_threshold", "trivial_return"]
 
 
 def random_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
@@ -159,3 +159,28 @@ def screen_threshold(task: TaskSpec, eval_config: EvalConfig) -> float:
 def _trivial_return(task: TaskSpec) -> float:
     """:func:`trivial_return` (60 episodes), once per task and process."""
     return trivial_return(task)
+
+
+def confirm(evaluate: Callable[[], Evaluation], window: ExpertWindow, *, max_episodes: int) -> Evaluation:
+    """Fresh evaluations of one actor, pooled until the pooled mean lies in ``window``, or its
+    interval (mean ± 2 standard errors) clears the window, or the next batch would pass
+    ``max_episodes``. The first batch alone decides when it is in the window or clearly outside,
+    so a precise task (InvertedPendulum: std 9) spends one batch, as before pooling."""
+    returns: list[float] = []
+    lengths: list[int] = []
+    while True:
+        batch = evaluate()
+        returns += batch.returns
+        lengths += batch.lengths
+        pooled = Evaluation(tuple(returns), tuple(lengths))
+        if window.position(pooled.mean) == "in" or len(returns) + len(batch.returns) > max_episodes:
+            return pooled
+        half = 2 * pooled.std / math.sqrt(len(returns))
+        if pooled.mean + half < window.low or pooled.mean - half > window.high:
+            return pooled
+
+
+def near_window(quick: Evaluation, window: ExpertWindow) -> bool:
+    """The quick evaluation's mean ± one standard error overlaps the window."""
+    half = quick.std / math.sqrt(max(len(quick.returns), 1))
+    return quick.mean + half >= window.low and quick.mean - half <= window.high

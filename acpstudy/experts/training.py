@@ -11,7 +11,7 @@ point where SB3 and SBX models hold no half-done work:
   (noisy tasks: Ant's 30-episode mean has an error of 110 against a window 34 wide): confirm on
   ``final_episodes`` (100) fresh episodes, pooled with 100 more while the pooled mean is outside
   the window but within two standard errors of it, up to ``confirm_max`` episodes
-  (:func:`confirm`); pooled mean in the window: stop, that actor is the expert;
+  (:func:`.targets.confirm`); pooled mean in the window: stop, that actor is the expert;
 * above it (the confirmation's pooled mean, or a quick evaluation clearly above): step back to
   the last snapshot below and go on with evaluations twice as dense (the random streams are not
   restored, so the path differs). Each jump past is recorded.
@@ -19,6 +19,9 @@ point where SB3 and SBX models hold no half-done work:
 A stop (SIGINT, SIGTERM) of a run with snapshots finishes the current environment step, writes a
 disk snapshot there (a PPO expert's half-collected rollout is dropped) and raises
 KeyboardInterrupt; the same command resumes from it, so a stop loses nothing but that rollout.
+An off-policy snapshot without its replay buffer (one committed without it) resumes by collecting
+the recipe's ``learning_starts`` steps with the trained policy, without updates or evaluations,
+before it updates again.
 
 If the budget (path steps) runs out, or three budgets of steps are spent, without an actor in
 the window, :class:`~acpstudy.errors.ExpertError` says so with the returns seen: a too-good (or
@@ -28,6 +31,7 @@ too-weak) expert is never handed to the pipelines.
 from __future__ import annotations
 
 import contextlib
+import inspect
 import logging
 import math
 import signal
@@ -49,9 +53,9 @@ from ..tasks import TaskSpec
 from .actor import ActorNet, actor_from_model
 from .recipe import Recipe, algorithm_class
 from .snapshots import MemorySnapshot, load_buffer, read_disk_snapshot, write_disk_snapshot
-from .targets import ExpertWindow
+from .targets import ExpertWindow, confirm, near_window
 
-__all__ = ["SearchSettings", "TrainingOutcome", "confirm", "train_in_window"]
+__all__ = ["SearchSettings", "TrainingOutcome", "train_in_window"]
 
 log = logging.getLogger(__name__)
 
@@ -85,31 +89,6 @@ class SearchSettings:
             final_episodes=final_episodes,
             snapshot_every=snapshot_every or max(5_000, min(25_000, recipe.budget // 20)),
         )
-
-
-def confirm(evaluate: Callable[[], Evaluation], window: ExpertWindow, *, max_episodes: int) -> Evaluation:
-    """Fresh evaluations of one actor, pooled until the pooled mean lies in ``window``, or its
-    interval (mean ± 2 standard errors) clears the window, or the next batch would pass
-    ``max_episodes``. The first batch alone decides when it is in the window or clearly outside,
-    so a precise task (InvertedPendulum: std 9) spends one batch, as before pooling."""
-    returns: list[float] = []
-    lengths: list[int] = []
-    while True:
-        batch = evaluate()
-        returns += batch.returns
-        lengths += batch.lengths
-        pooled = Evaluation(tuple(returns), tuple(lengths))
-        if window.position(pooled.mean) == "in" or len(returns) + len(batch.returns) > max_episodes:
-            return pooled
-        half = 2 * pooled.std / math.sqrt(len(returns))
-        if pooled.mean + half < window.low or pooled.mean - half > window.high:
-            return pooled
-
-
-def _near_window(quick: Evaluation, window: ExpertWindow) -> bool:
-    """The quick evaluation's mean ± one standard error overlaps the window."""
-    half = quick.std / math.sqrt(max(len(quick.returns), 1))
-    return quick.mean + half >= window.low and quick.mean - half <= window.high
 
 
 @dataclass
@@ -163,6 +142,8 @@ class _Run:
         self.wall_before = 0.0
         self._last_disk = (0, time.perf_counter())
         self.stop_signal = ""  #: set by SIGINT/SIGTERM: stop after this step and write a snapshot
+        self._refill_until = 0  #: a resume without its replay buffer collects up to here before updating
+        self._gradient_steps = 0
 
     # -- building --------------------------------------------------------------------------
 
@@ -202,9 +183,7 @@ class _Run:
                 if buffer_file.is_file():
                     load_buffer(self.model.replay_buffer, buffer_file)
                 else:  # e.g. a snapshot committed without its buffer: refill before updating again
-                    self.model.learning_starts = int(self.model.num_timesteps + self.model.learning_starts)
-                    log.warning("%s: resuming without a replay buffer; refilling %d steps before updates",
-                                self.task.env_id, self.model.learning_starts - self.model.num_timesteps)
+                    self._refill_with_policy()
         except ExpertError:
             raise
         except Exception as exc:  # noqa: BLE001 - any damage to the files: one clear error
@@ -223,6 +202,36 @@ class _Run:
         self._last_disk = (int(self.model.num_timesteps), time.perf_counter())
         self._say(f"resumed from the snapshot at step {self.model.num_timesteps:,}")
 
+    def _refill_with_policy(self) -> None:
+        """Collect the recipe's ``learning_starts`` steps with the trained policy (its exploration
+        included) before updating again.
+
+        Raising ``learning_starts`` instead, as until 2026-12-17, refilled with uniformly random
+        actions: Ant's SAC policy (mean return 1,140) fell to 300 within 1,000 updates on them.
+        Zero gradient steps is SB3's own switch for collecting without updates; ``learning_starts``
+        is set back to the recipe's (a snapshot of that time saved the raised value)."""
+        default = inspect.signature(type(self.model).__init__).parameters["learning_starts"].default
+        steps = self.model.learning_starts = int(self.recipe.kwargs.get("learning_starts", default))
+        self._gradient_steps, self.model.gradient_steps = self.model.gradient_steps, 0
+        self._refill_until = int(self.model.num_timesteps) + steps
+        log.warning("%s: resuming without a replay buffer; collecting %d steps with the policy before updates",
+                    self.task.env_id, steps)
+
+    def _end_refill(self) -> None:
+        if self._refill_until and self.model.num_timesteps >= self._refill_until:
+            self.model.gradient_steps, self._refill_until = self._gradient_steps, 0
+
+    @contextlib.contextmanager
+    def _savable(self) -> Iterator[None]:
+        """The model as its recipe built it while a snapshot is written (not mid-refill)."""
+        during = self.model.gradient_steps
+        if self._refill_until:
+            self.model.gradient_steps = self._gradient_steps
+        try:
+            yield
+        finally:
+            self.model.gradient_steps = during
+
     # -- the search ------------------------------------------------------------------------
 
     def _say(self, message: str) -> None:
@@ -233,6 +242,7 @@ class _Run:
 
     def after_step(self) -> bool:
         self.state["spent"] += self.model.n_envs
+        self._end_refill()
         if self.accepted is not None or self.stop_signal:
             return False
         if self.state["spent"] >= self.settings.spend_factor * self.recipe.budget:
@@ -245,14 +255,14 @@ class _Run:
         steps = int(model.num_timesteps)
         if self.last_below is None:
             self.last_below = MemorySnapshot.take(model, self.vec_normalize)
-        if steps < st["next_eval"] or self.accepted is not None:
-            return
+        if steps < st["next_eval"] or self.accepted is not None or self._refill_until:
+            return  # (refilling the buffer: the policy has not changed since the last evaluation)
         actor = actor_from_model(model, self.vec_normalize)
         quick = self.quick.evaluate(actor)
         where = self.window.position(quick.mean)
         entry = {"step": steps, "spent": st["spent"], "return": round(quick.mean, 4), "where": where}
         # a quick evaluation near but outside the window confirms at most once per eval_near steps
-        if where == "in" or (_near_window(quick, self.window) and steps >= st.get("next_confirm", 0)):
+        if where == "in" or (near_window(quick, self.window) and steps >= st.get("next_confirm", 0)):
             final = confirm(lambda: self.final_ev.evaluate(actor), self.window, max_episodes=s.confirm_max)
             where = self.window.position(final.mean)
             entry.update(confirm=round(final.mean, 4), confirm_std=round(final.std, 4),
@@ -292,7 +302,8 @@ class _Run:
             return
         self.state["steps"] = steps
         self.state["wall"] = self.wall()
-        write_disk_snapshot(self.snapshot_dir, self.model, self.vec_normalize, self.state)
+        with self._savable():
+            write_disk_snapshot(self.snapshot_dir, self.model, self.vec_normalize, self.state)
         self._last_disk = (steps, time.perf_counter())
         self._say(f"snapshot written at step {steps:,}")
 
@@ -301,7 +312,8 @@ class _Run:
         assert self.snapshot_dir is not None
         steps = int(self.model.num_timesteps)
         self.state["steps"], self.state["wall"] = steps, self.wall()
-        write_disk_snapshot(self.snapshot_dir, self.model, self.vec_normalize, self.state)
+        with self._savable():
+            write_disk_snapshot(self.snapshot_dir, self.model, self.vec_normalize, self.state)
         self._say(f"stopped by {self.stop_signal}: snapshot written at step {steps:,}; the same command resumes")
 
     def wall(self) -> float:
