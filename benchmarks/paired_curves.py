@@ -3,7 +3,8 @@
 Every method's evaluations of one seed draw the same initial states at the same evaluation
 (``VectorEvaluator`` seeds from the run seed and the call's index), so two methods whose
 policies are alike score alike wherever an evaluation's 30 episodes are easy or hard. This
-reads the best complete trial of two studies and prints, per seed, where each first reached
+reads the best complete trial of two studies (else the seeds so far of the latest trial) and
+prints, per seed, where each first reached
 G_tar and the correlation of their evaluations with each curve's trend removed (a centred moving
 average over ``--window`` evaluations): near 1, the evaluation's initial states, not the method,
 decide each step of the curves, and the first step at G_tar with them. ``--shift 1`` pairs each
@@ -22,14 +23,20 @@ import numpy as np
 import optuna
 
 
-def _curves(storage: str, name: str) -> tuple[dict[int, dict[str, list[float]]], float]:
+def _curves(storage: str, name: str) -> tuple[dict[int, dict[str, list[float]]], float, str]:
+    """The best complete trial's curves, else (a trial in flight) the latest trial's seeds so far."""
     study = optuna.load_study(study_name=name, storage=storage)
-    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE and "curves" in t.user_attrs]
-    if not done:
-        raise SystemExit(f"study {name!r} has no complete trial with curves")
-    best = min(done, key=lambda t: float("inf") if t.value is None else t.value)
-    target = float(best.user_attrs["config"]["task"]["target_return"])  # the target the trial ran to
-    return {int(c["seed"]): c for c in best.user_attrs["curves"]}, target
+    with_curves = [t for t in study.trials if t.user_attrs.get("curves")]
+    done = [t for t in with_curves if t.state == optuna.trial.TrialState.COMPLETE]
+    if done:
+        trial = min(done, key=lambda t: float("inf") if t.value is None else t.value)
+    elif with_curves:
+        trial = with_curves[-1]
+    else:
+        raise SystemExit(f"study {name!r} has no trial with curves")
+    target = float(trial.user_attrs["config"]["task"]["target_return"])  # the target the trial ran to
+    return {int(c["seed"]): c for c in trial.user_attrs["curves"]}, target, f"trial {trial.number} ({trial.state.name})"
+
 
 
 def _detrended(y: np.ndarray, window: int) -> np.ndarray:
@@ -51,7 +58,7 @@ def main() -> None:
     if args.window < 3 or args.window % 2 == 0:
         raise SystemExit(f"--window must be odd and at least 3, got {args.window}")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    (ca, ta), (cb, _) = _curves(args.storage, args.a), _curves(args.storage, args.b)
+    (ca, ta, trial_a), (cb, _, trial_b) = _curves(args.storage, args.a), _curves(args.storage, args.b)
     target = args.target if args.target is not None else ta
     rows = []
     seeds = sorted(set(ca) & set(cb))
@@ -69,8 +76,8 @@ def main() -> None:
         raw = float(np.corrcoef(ya, yb)[0, 1])
         rows.append({"seed": seed, "evaluations": len(steps), "first_at_target": [first(a), first(b)],
                      "detrended_correlation": round(corr, 3), "raw_correlation": round(raw, 3)})
-    print(json.dumps({"a": args.a, "b": args.b, "target": target, "window": args.window, "shift": args.shift,
-                      "seeds": rows}, indent=1))
+    print(json.dumps({"a": f"{args.a} {trial_a}", "b": f"{args.b} {trial_b}", "target": target,
+                      "window": args.window, "shift": args.shift, "seeds": rows}, indent=1))
 
 
 if __name__ == "__main__":
