@@ -12,7 +12,8 @@ point where SB3 and SBX models hold no half-done work:
   ``final_episodes`` (100) fresh episodes, pooled with 100 more while the pooled mean is outside
   the window but within two standard errors of it, up to ``confirm_max`` episodes
   (:func:`.targets.confirm`); pooled mean in the window: stop, that actor is the expert;
-* above it (the confirmation's pooled mean, or a quick evaluation clearly above): step back to
+* above it (the confirmation's pooled mean; a quick evaluation more than a standard error above,
+  or above at all within ``eval_near`` steps of the last confirmation): step back to
   the last snapshot below and go on with evaluations twice as dense (the random streams are not
   restored, so the path differs). Each jump past is recorded.
 
@@ -221,16 +222,18 @@ class _Run:
         if self._refill_until and self.model.num_timesteps >= self._refill_until:
             self.model.gradient_steps, self._refill_until = self._gradient_steps, 0
 
-    @contextlib.contextmanager
-    def _savable(self) -> Iterator[None]:
-        """The model as its recipe built it while a snapshot is written (not mid-refill)."""
-        during = self.model.gradient_steps
-        if self._refill_until:
-            self.model.gradient_steps = self._gradient_steps
+    def _write_disk(self, steps: int) -> None:
+        """A disk snapshot at ``steps``, of the model as its recipe built it (not mid-refill)."""
+        assert self.snapshot_dir is not None
+        self.state["steps"], self.state["wall"] = steps, self.wall()
+        if not self._refill_until:  # (PPO has no gradient steps; only a refill changes them)
+            write_disk_snapshot(self.snapshot_dir, self.model, self.vec_normalize, self.state)
+            return
+        self.model.gradient_steps = self._gradient_steps
         try:
-            yield
+            write_disk_snapshot(self.snapshot_dir, self.model, self.vec_normalize, self.state)
         finally:
-            self.model.gradient_steps = during
+            self.model.gradient_steps = 0
 
     # -- the search ------------------------------------------------------------------------
 
@@ -300,20 +303,14 @@ class _Run:
         if steps - last_steps < self.settings.snapshot_every and \
                 time.perf_counter() - last_time < self.settings.snapshot_seconds:
             return
-        self.state["steps"] = steps
-        self.state["wall"] = self.wall()
-        with self._savable():
-            write_disk_snapshot(self.snapshot_dir, self.model, self.vec_normalize, self.state)
+        self._write_disk(steps)
         self._last_disk = (steps, time.perf_counter())
         self._say(f"snapshot written at step {steps:,}")
 
     def write_stop_snapshot(self) -> None:
         """The snapshot of a stopped run, at the step it stopped (not at its last evaluation)."""
-        assert self.snapshot_dir is not None
         steps = int(self.model.num_timesteps)
-        self.state["steps"], self.state["wall"] = steps, self.wall()
-        with self._savable():
-            write_disk_snapshot(self.snapshot_dir, self.model, self.vec_normalize, self.state)
+        self._write_disk(steps)
         self._say(f"stopped by {self.stop_signal}: snapshot written at step {steps:,}; the same command resumes")
 
     def wall(self) -> float:
