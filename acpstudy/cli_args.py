@@ -104,6 +104,9 @@ def add_pipeline_arguments(
     p.add_argument("--eval-screen", type=positive_int, metavar="K",
                    help="screened evaluations: the other episodes run only when the first K reach "
                         "eval.screen_at (default 0.8) of the way from the trivial return to G_tar (default: off)")
+    p.add_argument("--eval-confirm", type=positive_int, metavar="K",
+                   help="confirmed crossings: an evaluation at or above G_tar counts only if its mean pooled "
+                        "with K fresh batches of episodes stays there (default: off)")
     p.add_argument("--no-extended-step-limit", action="store_true", help="ACP ablation: roll out only to T")
     p.add_argument("--no-residual", action="store_true", help="ACP ablation: plain MLP actor, nothing frozen")
     p.add_argument("--expert-seed", type=non_negative_int, help="seed of the expert (default: 0)")
@@ -131,6 +134,7 @@ def pipeline_params(args: argparse.Namespace) -> dict[str, Any]:
         ("eval_every", "eval.every"),
         ("eval_episodes", "eval.episodes"),
         ("eval_screen", "eval.screen"),
+        ("eval_confirm", "eval.confirm"),
         ("expert_seed", "expert.seed"),
         ("expert_budget", "expert.budget"),
     ):

@@ -301,6 +301,12 @@ class EvalConfig:
     #: the last one always run in full, and G_tar is only ever judged on all ``episodes``.
     screen: int = 0
     screen_at: float = 0.8
+    #: Confirmed crossings (0: off): a full evaluation at or above G_tar counts only if its mean
+    #: pooled with ``confirm`` fresh batches of ``episodes`` episodes is still at or above it
+    #: (the paper's "averaged over sufficiently many episodes"); else fine-tuning goes on. The
+    #: confirmations' steps are evaluation steps (not counted), their seeds apart from the
+    #: evaluations' own, so the later evaluations start where they would have without them.
+    confirm: int = 0
 
     def __post_init__(self) -> None:
         check_positive_int("eval.every", self.every)
@@ -310,13 +316,17 @@ class EvalConfig:
         if self.screen >= self.episodes:
             raise ConfigError(f"eval.screen must be below eval.episodes ({self.episodes}), got {self.screen}")
         check_fraction("eval.screen_at", self.screen_at)
+        check_positive_int("eval.confirm", self.confirm, minimum=0)
 
     def to_dict(self) -> dict[str, Any]:
-        """As :func:`dataclasses.asdict`, without the screen's fields while it is off, so that a
-        configuration keeps the hash (checkpoints) and record (retries) it had before they existed."""
+        """As :func:`dataclasses.asdict`, without the screen's and the confirmation's fields while
+        they are off, so that a configuration keeps the hash (checkpoints) and record (retries) it
+        had before they existed."""
         d = asdict(self)
         if not self.screen:
             del d["screen"], d["screen_at"]
+        if not self.confirm:
+            del d["confirm"]
         return d
 
 

@@ -78,13 +78,23 @@ class VectorEvaluator:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def evaluate(self, actor: Actor, *, screen: int = 0, threshold: float = -np.inf) -> Evaluation:
+    def evaluate(self, actor: Actor, *, screen: int = 0, threshold: float = -np.inf, repeat: int = 0) -> Evaluation:
         """All episodes; with ``screen`` = k > 0 the first k first, and the others only if the
-        mean of those k reaches ``threshold`` (else the evaluation is ``screened``: k returns)."""
+        mean of those k reaches ``threshold`` (else the evaluation is ``screened``: k returns).
+
+        ``repeat`` = j > 0 runs fresh episodes for the last call instead of a new call: their
+        seeds come from (``seed``, last call, j), so the calls after it keep the initial states
+        they would have had without it (two runs evaluated at the same points still share them).
+        """
         if not 0 <= screen <= self.n_episodes:
             raise ValueError(f"screen must be in [0, {self.n_episodes}], got {screen}")
-        seeds = np.random.SeedSequence([self.seed, self.calls]).generate_state(self.n_episodes)
-        self.calls += 1
+        if repeat:
+            if repeat < 0 or not self.calls:
+                raise ValueError(f"repeat needs an earlier call and a positive index, got {repeat}")
+            seeds = np.random.SeedSequence([self.seed, self.calls - 1, repeat]).generate_state(self.n_episodes)
+        else:
+            seeds = np.random.SeedSequence([self.seed, self.calls]).generate_state(self.n_episodes)
+            self.calls += 1
         returns = np.zeros(self.n_episodes)
         lengths = np.zeros(self.n_episodes, dtype=np.int64)
         first = range(screen) if screen else range(self.n_episodes)
@@ -95,6 +105,14 @@ class VectorEvaluator:
                                   lengths=tuple(int(n) for n in lengths[:screen]), screened=True)
             self._run(actor, range(screen, self.n_episodes), seeds, returns, lengths)
         return Evaluation(returns=tuple(float(r) for r in returns), lengths=tuple(int(n) for n in lengths))
+
+    def confirm(self, actor: Actor, first: Evaluation, batches: int) -> Evaluation:
+        """``first`` (the last call's full evaluation) pooled with ``batches`` fresh batches of
+        ``n_episodes`` episodes each (:meth:`evaluate` with ``repeat``): a confirmation that the
+        mean of a single evaluation was not the luck of its initial states."""
+        evaluations = [first, *(self.evaluate(actor, repeat=j) for j in range(1, batches + 1))]
+        return Evaluation(returns=tuple(r for e in evaluations for r in e.returns),
+                          lengths=tuple(n for e in evaluations for n in e.lengths))
 
     def _run(self, actor: Actor, episodes: range, seeds: np.ndarray, returns: np.ndarray, lengths: np.ndarray) -> None:
         """Episodes ``episodes`` (indices into the environments and ``seeds``), side by side."""

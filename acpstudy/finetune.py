@@ -9,7 +9,8 @@ per-parameter-group learning rate (the actor's may differ from the critic's and 
   actor has trained for at most ``eval.dense_until`` steps, then after the first update at or
   past every ``eval.every`` training steps, over ``eval.episodes`` episodes at once
   (:class:`~acpstudy.evaluation.VectorEvaluator`). ``n_fine`` is the training step count at the
-  first evaluation whose mean return reaches ``G_tar``; evaluation steps are counted apart.
+  first evaluation whose mean return reaches ``G_tar`` (with ``eval.confirm`` = k, whose pooled
+  mean with k fresh batches of episodes does); evaluation steps are counted apart.
 * Frozen phase (``n_fro``): the actor (mean and log-std) stays frozen while the critic adapts,
   for PIRL until the value loss converges (:func:`value_loss_converged`), and for any method for
   at least ``guard.actor_frozen_updates`` updates. The actor does not change while frozen, so
@@ -43,15 +44,8 @@ from .normalization import Normalizer
 from .pirl import value_loss_converged
 from .policies import actor_parameters, backbone_parameters, grouped_optimizer, log_std_parameters, set_trainable
 
-__all__ = [
-    "CurvePoint",
-    "FineTuneConfig",
-    "FineTunePPO",
-    "FineTuneResult",
-    "UpdateStats",
-    "fine_tune",
-    "value_loss_converged",
-]
+__all__ = ["CurvePoint", "FineTuneConfig", "FineTunePPO", "FineTuneResult", "UpdateStats", "fine_tune",
+           "value_loss_converged"]
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +92,7 @@ class CurvePoint:
     std: float
     eval_steps: int = 0  #: environment steps this evaluation took
     screened: bool = False  #: only ``eval.screen`` episodes ran (their mean was below the screen's threshold)
+    pooled: float | None = None  #: mean over this evaluation and its ``eval.confirm`` batches, if they ran
 
 
 @dataclass(frozen=True)
@@ -214,12 +209,17 @@ class _Schedule:
         t0 = time.perf_counter()
         screen = 0 if full else self.cfg.eval.screen
         ev = self.evaluator.evaluate(self.actor, screen=screen, threshold=self.cfg.screen_threshold)
+        candidate = not ev.screened and ev.mean >= self.cfg.target and self.reached_at is None
+        pooled = (self.evaluator.confirm(self.actor, ev, self.cfg.eval.confirm)
+                  if candidate and self.cfg.eval.confirm else None)
+        spent = ev.steps if pooled is None else pooled.steps
         self.eval_seconds += time.perf_counter() - t0
-        self.eval_steps += ev.steps
-        self.curve.append(CurvePoint(steps, ev.mean, ev.std, ev.steps, ev.screened))
+        self.eval_steps += spent
+        self.curve.append(CurvePoint(steps, ev.mean, ev.std, spent, ev.screened,
+                                     None if pooled is None else pooled.mean))
         if self.bar is not None:
             self.bar.set_postfix(ret=f"{ev.mean:.4g}", target=f"{self.cfg.target:.4g}")
-        if not ev.screened and ev.mean >= self.cfg.target and self.reached_at is None:
+        if candidate and (pooled is None or pooled.mean >= self.cfg.target):
             self.reached_at = steps
             self.model.stop_requested = True
         if self.reporter is not None:

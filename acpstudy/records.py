@@ -116,6 +116,8 @@ class SeedCurve:
     mean: tuple[float, ...]  #: mean return over the evaluation episodes
     std: tuple[float, ...]
     screened: tuple[int, ...] = ()  #: indices of the points where only the screen's episodes ran
+    #: (index, pooled mean) of the points at or above G_tar that ``eval.confirm`` re-evaluated
+    pooled: tuple[tuple[int, float], ...] = ()
 
     def __post_init__(self) -> None:
         if not self.steps or not len(self.steps) == len(self.mean) == len(self.std):
@@ -124,10 +126,12 @@ class SeedCurve:
 
     def to_dict(self) -> dict[str, Any]:
         """As the ``curves`` user attribute stores it (returns rounded to 4 decimals)."""
-        d = {"seed": self.seed, "steps": [int(s) for s in self.steps],
+        d: dict[str, Any] = {"seed": self.seed, "steps": [int(s) for s in self.steps],
              "mean": [round(m, 4) for m in self.mean], "std": [round(s, 4) for s in self.std]}
         if self.screened:
             d["screened"] = list(self.screened)
+        if self.pooled:
+            d["pooled"] = [[i, round(m, 4)] for i, m in self.pooled]
         return d
 
     @classmethod
@@ -136,7 +140,8 @@ class SeedCurve:
         steps, mean, std = (tuple(map(float, d[k])) for k in ("steps", "mean", "std"))
         seed = d.get("seed")
         screened = tuple(int(i) for i in d.get("screened", ()))
-        return cls(None if seed is None else int(seed), steps, mean, std, screened)
+        pooled = tuple((int(i), float(m)) for i, m in d.get("pooled", ()))
+        return cls(None if seed is None else int(seed), steps, mean, std, screened, pooled)
 
 
 class SeedSummary:

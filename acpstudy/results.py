@@ -68,6 +68,7 @@ class PipelineResult:
             "mean": [p.mean for p in self.curve],
             "std": [p.std for p in self.curve],
             "eval_steps": [p.eval_steps for p in self.curve],
+            **({"pooled": [p.pooled for p in self.curve]} if any(p.pooled is not None for p in self.curve) else {}),
         }
         d["pirl_value_losses"] = list(self.pirl_value_losses)
         return d

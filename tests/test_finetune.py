@@ -244,3 +244,60 @@ def test_screen_settings_are_checked_and_absent_from_a_record_while_off() -> Non
     # a configuration without a screen keeps the record and checkpoint hash it had before
     assert set(EvalConfig().to_dict()) == {"every", "episodes", "deterministic", "dense_until"}
     assert EvalConfig(screen=5).to_dict()["screen_at"] == 0.8
+
+
+def _zero_actor(obs: np.ndarray) -> np.ndarray:
+    """No force: the pole falls, sooner or later depending on the initial state."""
+    return np.zeros((len(obs), 1), dtype=np.float32)
+
+
+def test_a_confirmation_pools_fresh_episodes_and_leaves_the_later_evaluations_alone(ip_task: TaskSpec) -> None:
+    with VectorEvaluator(ip_task.env_id, n_episodes=6, seed=4) as plain, \
+            VectorEvaluator(ip_task.env_id, n_episodes=6, seed=4) as confirming:
+        first = plain.evaluate(_zero_actor)
+        assert confirming.evaluate(_zero_actor).returns == first.returns
+        pooled = confirming.confirm(_zero_actor, first, 2)
+        # the first evaluation's episodes, then two batches from initial states of their own
+        assert len(pooled.returns) == 18 and pooled.returns[:6] == first.returns
+        batches = {pooled.returns[:6], pooled.returns[6:12], pooled.returns[12:]}
+        assert len(batches) == 3 and pooled.steps == sum(pooled.lengths)
+        # the next call starts where it would have without the confirmation
+        second = plain.evaluate(_zero_actor)
+        assert confirming.evaluate(_zero_actor).returns == second.returns
+        assert second.returns not in batches
+    with VectorEvaluator(ip_task.env_id, n_episodes=6, seed=4) as fresh, pytest.raises(ValueError, match="repeat"):
+        fresh.evaluate(_zero_actor, repeat=1)  # nothing to confirm yet
+
+
+def test_a_crossing_counts_only_when_its_confirmation_holds(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
+    ev = EvalConfig(every=64, episodes=5, dense_until=0)
+    cfg = FineTuneConfig(target=1e9, budget=256, eval=ev)
+    unconfirmed, _ = _run(ip_task, *_setup(ip_task, ip_demos, residual=False, pretrain=False), cfg)
+    best = max(p.mean for p in unconfirmed.curve[1:])
+    assert best > unconfirmed.curve[0].mean and all(p.pooled is None for p in unconfirmed.curve)
+    confirmed, _ = _run(ip_task, *_setup(ip_task, ip_demos, residual=False, pretrain=False),
+                        replace(cfg, target=best, eval=replace(ev, confirm=1)))
+    n = len(confirmed.curve)
+    # up to where it stops, the same training and evaluations as the run that never reached
+    assert [p.mean for p in confirmed.curve] == [p.mean for p in unconfirmed.curve[:n]]
+    # every evaluation at or above G_tar was confirmed (10 episodes), no other
+    crossed = [p.mean >= best for p in confirmed.curve]
+    assert [p.pooled is not None for p in confirmed.curve] == crossed and any(crossed)
+    for p, q in zip(confirmed.curve, unconfirmed.curve):
+        assert p.eval_steps > q.eval_steps if p.pooled is not None else p.eval_steps == q.eval_steps
+    held = [p for p in confirmed.curve if p.pooled is not None and p.pooled >= best]
+    assert confirmed.reached == bool(held)
+    assert confirmed.n_fine == (held[0].steps if held else 256) and confirmed.curve[-1] is (held or confirmed.curve)[-1]
+    assert confirmed.eval_steps == sum(p.eval_steps for p in confirmed.curve)
+
+
+def test_confirmation_is_checked_absent_from_a_record_while_off_and_kept_in_curves() -> None:
+    from acpstudy.errors import ConfigError
+    from acpstudy.records import SeedCurve
+
+    with pytest.raises(ConfigError, match="eval.confirm"):
+        EvalConfig(confirm=-1)
+    assert "confirm" not in EvalConfig().to_dict() and EvalConfig(confirm=2).to_dict()["confirm"] == 2
+    curve = SeedCurve(0, (0.0, 64.0), (1.0, 5.0), (0.1, 0.2), pooled=((1, 4.5),))
+    assert SeedCurve.from_dict(curve.to_dict()) == curve
+    assert "pooled" not in SeedCurve(0, (0.0,), (1.0,), (0.1,)).to_dict()

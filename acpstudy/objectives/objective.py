@@ -114,7 +114,8 @@ def seed_result(r: PipelineResult, budget: int) -> SeedResult:
 
 def seed_curve(r: PipelineResult) -> SeedCurve:
     return SeedCurve(r.seed, tuple(p.steps for p in r.curve), tuple(p.mean for p in r.curve),
-                     tuple(p.std for p in r.curve), tuple(i for i, p in enumerate(r.curve) if p.screened))
+                     tuple(p.std for p in r.curve), tuple(i for i, p in enumerate(r.curve) if p.screened),
+                     tuple((i, p.pooled) for i, p in enumerate(r.curve) if p.pooled is not None))
 
 
 @dataclass
