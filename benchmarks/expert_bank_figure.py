@@ -2,7 +2,7 @@
 
 One panel per task: the quick (30-episode) evaluations over training steps spent, the window
 ``[c, c + w]`` as a band, jumps past it (and the step back) marked, and the accepted expert's
-100-episode return. Reads ``benchmarks/experts/*/meta.json``.
+re-evaluated return (100 or more fresh episodes). Reads ``benchmarks/experts/*/meta.json``.
 
     .venv/bin/python benchmarks/expert_bank_figure.py --out benchmarks/results/expert_bank.png
 """
@@ -48,7 +48,7 @@ def main() -> None:
         if above:
             ax.plot(*zip(*above), "x", color="tab:red", label="jump past: step back")
         ax.plot([spent[-1]], [meta["achieved_return"]], "*", color="tab:green", ms=12,
-                label=f"expert: {meta['achieved_return']:.4g} (100 episodes)")
+                label=f"expert: {meta['achieved_return']:.4g} ({meta.get('final_episodes', 100)} episodes)")
         ax.set_title(f"{meta['env_id']} ({meta['algo']}, {meta.get('backend', '')})", fontsize=9)
         ax.set_xlabel("training steps spent", fontsize=8)
         ax.tick_params(labelsize=7)

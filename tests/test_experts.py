@@ -281,3 +281,57 @@ def test_a_noisy_expert_is_confirmed_on_pooled_fresh_episodes(means: tuple[float
     batches = _batches(*means, std=600.0)
     final = confirm(lambda: next(batches), window, max_episodes=400)
     assert len(final.returns) == episodes and window.position(final.mean) == where
+
+
+def _bank_copy(tmp_path: Path, task: str = "InvertedPendulum-v5") -> Path:
+    import shutil
+
+    bank = tmp_path / "bank"
+    shutil.copytree(Path(__file__).parents[1] / "benchmarks" / "experts" / task, bank / task)
+    return bank
+
+
+def test_a_recheck_scores_the_shipped_actor_on_fresh_episodes_into_its_record(tmp_path: Path) -> None:
+    from acpstudy.experts.bank import bank_entries
+    from acpstudy.experts.recheck import recheck_expert
+
+    bank = _bank_copy(tmp_path)
+    folder = bank / "InvertedPendulum-v5"
+    actor_before, meta_before = (folder / "policy.npz").read_bytes(), json.loads((folder / "meta.json").read_text())
+    rc = recheck_expert("InvertedPendulum-v5", bank, episodes=12, batch=5)
+    meta = json.loads((folder / "meta.json").read_text())
+    # the record gains the recheck and keeps everything else; the actor file is untouched
+    assert meta == {**meta_before, "recheck": rc} and (folder / "policy.npz").read_bytes() == actor_before
+    w = meta["window"]
+    assert rc["episodes"] == 12 and rc["normalised"] == pytest.approx((rc["return"] - w["baseline"])
+                                                                      / (w["target"] - w["baseline"]))
+    assert rc["in_window"] == (w["low"] <= rc["return"] <= w["high"])
+    assert rc["normalised_95"][0] < rc["normalised"] < rc["normalised_95"][1]
+    # its own seed stream: not the episodes of the training's final evaluation
+    assert rc["return"] != meta_before["achieved_return"]
+    entry = next(e for e in bank_entries(bank) if e.task == "InvertedPendulum-v5")
+    assert entry.to_dict()["recheck"] == rc
+    out = subprocess.run([sys.executable, "-m", "acpstudy", "experts", "--bank", str(bank)], capture_output=True,
+                         text=True, check=True).stdout
+    assert f"{rc['normalised']:.3f} ± {rc['normalised_se']:.3f} (12)" in out
+
+
+def test_a_recheck_refuses_a_changed_actor_and_a_corrupted_record_without_writing(tmp_path: Path) -> None:
+    from acpstudy.experts.recheck import recheck_expert
+
+    bank = _bank_copy(tmp_path)
+    folder = bank / "InvertedPendulum-v5"
+    meta_text = (folder / "meta.json").read_text()
+    actor = bytearray((folder / "policy.npz").read_bytes())
+    actor[-40] ^= 0xFF
+    (folder / "policy.npz").write_bytes(bytes(actor))
+    with pytest.raises(ExpertError, match="does not match the sha256"):
+        recheck_expert("InvertedPendulum-v5", bank, episodes=4, batch=4)
+    assert (folder / "meta.json").read_text() == meta_text
+    (folder / "meta.json").write_text(meta_text[: len(meta_text) // 2])
+    cli = subprocess.run([sys.executable, "-m", "acpstudy", "experts", "recheck", "--task", "InvertedPendulum-v5",
+                          "--bank", str(bank)], capture_output=True, text=True)
+    assert cli.returncode == 2 and cli.stderr.strip().splitlines() == [
+        f"acpstudy: error: the record {str(folder / 'meta.json')!r} is corrupted (JSONDecodeError): "
+        "no window to recheck against"]
+    assert sorted(p.name for p in folder.iterdir()) == ["meta.json", "policy.npz"]  # no temporary left behind

@@ -82,6 +82,7 @@ class BankEntry:
             "sha256": None if i is None else i.file_sha256,
             "recipe_matches": self.fingerprint_matches,
             "snapshot_steps": self.snapshot_steps,
+            "recheck": None if i is None else i.recheck,
         }
 
 

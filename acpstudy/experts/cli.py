@@ -36,13 +36,16 @@ def _cmd_list(args: argparse.Namespace) -> int:
         status = r.status if r.status != "training" else f"training (snapshot at {r.snapshot_steps:,})"
         if r.status == "shipped" and not r.fingerprint_matches:
             status += " (other recipe)"
+        rc = d["recheck"]
+        recheck = "-" if not rc else f"{rc['normalised']:.3f} ± {rc['normalised_se']:.3f} ({rc['episodes']})"
         table.append([r.task, r.algo, r.backend or "-", num(d["training_steps"], "{:,}"),
                       num(d["wall_seconds"] and d["wall_seconds"] / 60, "{:.1f}"), ret, num(d["expert_target"]),
                       num(d["target"]), num(d["normalised"], "{:.3f}"),
                       "-" if d["in_window"] is None else ("yes" if d["in_window"] else "no"),
-                      (d["sha256"] or "-")[:12], status])
+                      recheck, (d["sha256"] or "-")[:12], status])
     print(format_table(["task", "algo", "backend", "steps", "min", "return ± std (episodes)", "c·G_tar", "G_tar",
-                        "normalised", "in window", "sha256", "status"], table, align="lllrrrrrrlll"))
+                        "normalised", "in window", "recheck ± SE", "sha256", "status"], table,
+                       align="lllrrrrrrlrll"))
     return 0
 
 
@@ -53,6 +56,25 @@ def _cmd_train(args: argparse.Namespace) -> int:
         info = train_into_bank(task, _config(args), bank=args.bank, replace=args.replace, progress=True)
         print(f"{task}: {info.algo} expert, return {info.achieved_return:.4g} ± {info.achieved_std:.3g} over "
               f"{info.final_episodes} episodes (normalised {info.normalised:.3f}), {info.training_steps:,} steps")
+    return 0
+
+
+def _cmd_recheck(args: argparse.Namespace) -> int:
+    import sys
+
+    from .bank import _default_bank
+    from .recheck import recheck_expert
+
+    def progress(done: int, mean: float) -> None:
+        print(f"\r{task}: {done}/{args.episodes} episodes, mean {mean:.4g}", end="", file=sys.stderr, flush=True)
+
+    for task in args.tasks:
+        rc = recheck_expert(task, args.bank or _default_bank(), episodes=args.episodes, batch=args.batch,
+                            progress=progress)
+        print(file=sys.stderr)
+        lo, hi = rc["normalised_95"]
+        print(f"{task}: {rc['return']:.5g} ± {rc['se']:.3g} (SE) over {rc['episodes']} fresh episodes, normalised "
+              f"{rc['normalised']:.3f} (95%: {lo:.3f} to {hi:.3f}), in window: {'yes' if rc['in_window'] else 'no'}")
     return 0
 
 
@@ -79,3 +101,10 @@ def register(sub: Any) -> None:
     train.add_argument("--replace", action="store_true", help="replace a bank expert of another recipe")
     common(train)
     train.set_defaults(handler=_cmd_train)
+    recheck = esub.add_parser("recheck", help="score shipped experts on fresh episodes, into their records")
+    recheck.add_argument("--task", dest="tasks", action="append", required=True, metavar="TASK", help="repeatable")
+    recheck.add_argument("--episodes", type=positive_int, default=400, help="fresh episodes (default: 400)")
+    recheck.add_argument("--batch", type=positive_int, default=50, help="episodes side by side (default: 50)")
+    recheck.add_argument("--bank", type=Path, help="the bank folder (default: $ACPSTUDY_EXPERT_BANK or the "
+                         "repository's benchmarks/experts)")
+    recheck.set_defaults(handler=_cmd_recheck)

@@ -83,6 +83,7 @@ class ExpertInfo:
     history: list[dict[str, Any]] = field(default_factory=list)
     torch_threads: int | None = None
     versions: dict[str, str] = field(default_factory=dict)
+    recheck: dict[str, Any] | None = None  #: a later score on episodes training never saw (:mod:`.recheck`)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
