@@ -33,7 +33,9 @@
 # CHECKPOINTS (mid-seed checkpoints of fine-tuning), NROL_PAPER (1: after the default pass, ACP once
 # more with Table I's n_rol, in a study <task>-acp-nrolpaper; the cell is the better of the two and
 # states its 2 trials), EVAL_SCREEN (K: screened evaluations, --eval-screen K, on the tasks evaluated
-# every 2,000 steps, whose episodes run to 1,000 steps; default off; benchmarks/results/eval_screen/).
+# every 2,000 steps, whose episodes run to 1,000 steps; default off; benchmarks/results/eval_screen/),
+# EVAL_CONFIRM (K: confirmed crossings, --eval-confirm K, on every task; default off;
+# benchmarks/results/confirm/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PAPER="Walker2d-v5 Hopper-v5 Ant-v5 Humanoid-v5 InvertedDoublePendulum-v5 InvertedPendulum-v5 Pusher-v5 \
@@ -43,6 +45,7 @@ METHODS=${METHODS:-"acp ap pirl np"}
 BUDGET=${BUDGET:-300000}
 NP_BUDGET=${NP_BUDGET:-1000000}
 EVAL_SCREEN=${EVAL_SCREEN:-}
+EVAL_CONFIRM=${EVAL_CONFIRM:-}
 WORKERS=${WORKERS:-1}
 SEARCH=${SEARCH:-0}
 TRIALS=${TRIALS:-8}
@@ -84,6 +87,7 @@ eval_flags() {  # --eval-every, and with EVAL_SCREEN=K screened evaluations wher
   every=$(eval_every "$1")
   echo "--eval-every $every"
   if [ -n "$EVAL_SCREEN" ] && [ "$every" = 2000 ]; then echo "--eval-screen $EVAL_SCREEN"; fi
+  if [ -n "$EVAL_CONFIRM" ]; then echo "--eval-confirm $EVAL_CONFIRM"; fi
 }
 
 shipped=$("$BIN/acpstudy" experts --json | "$BIN/python" -c 'import json, sys
