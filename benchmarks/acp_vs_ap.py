@@ -11,7 +11,8 @@ each task's reduction of ACP against AP what might explain it:
   (G_tar - R_trivial) with the expert window's R_trivial (1.0 = at G_tar);
 * the critic's fit: its explained variance on held-out rollout episodes (mean over seeds);
   "untrained" where n_rol <= T_ext - T, so that no rollout return was within tau of its value;
-* the expert's normalised return (``acpstudy experts``).
+* the expert's normalised return (``acpstudy experts``; in brackets its recheck on 400 fresh
+  episodes, ``acpstudy experts recheck``).
 
 A reduction is the strict one where both methods reached G_tar on every seed, else the penalised
 one (every seed counted, a miss at its budget), marked "pen.".
@@ -32,6 +33,7 @@ from acpstudy.evaluation import VectorEvaluator
 from acpstudy.experts import ExpertConfig
 from acpstudy.experts.bank import bank_entries
 from acpstudy.experts.loading import load_expert
+from acpstudy.experts.record import ExpertInfo
 from acpstudy.experts.store import bank_dir
 from acpstudy.tasks import PAPER_TASKS, get_task
 
@@ -54,6 +56,15 @@ def _num(row: dict[str, str], key: str) -> float | None:
     return float(v) if v not in ("", None) else None
 
 
+def _expert(info: ExpertInfo | None) -> str:
+    """The expert's normalised return as its training recorded it, and its recheck on fresh
+    episodes where one ran (``acpstudy experts recheck``)."""
+    if info is None:
+        return ""
+    rc = info.recheck
+    return f"{info.normalised:.2f}" + ("" if not rc else f" ({rc['normalised']:.2f})")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--table", type=Path, required=True, help="table1.csv of acpstudy export --paper-tasks")
@@ -66,7 +77,8 @@ def main() -> None:
     rows = {r["env"]: r for r in csv.DictReader(args.table.open())}
     experts = {e.task: e for e in bank_entries(config=ExpertConfig())}
     points: list[tuple[str, float, float, bool, bool]] = []  # task, AP step 0, reduction, ends early, strict
-    lines = ["| task | T | ends early | T_ext − T | AP step 0 | ACP step 0 | critic EV | expert | ACP vs AP |",
+    lines = ["| task | T | ends early | T_ext − T | AP step 0 | ACP step 0 | critic EV | expert (recheck) "
+             "| ACP vs AP |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for env_id in PAPER_TASKS:
         task = get_task(env_id)
@@ -102,7 +114,7 @@ def main() -> None:
             f"| {task.name} | {task.time_limit} | {'' if ends is None else f'{ends:.0%}'} | "
             f"{'' if t_ext is None else f'{t_ext - task.time_limit:,.0f}'} | {norm('ap_step0_return')} | "
             f"{norm('acp_step0_return')} | {'untrained' if untrained else '' if ev is None else f'{ev:.2f}'} | "
-            f"{'' if info is None else f'{info.normalised:.2f}'} | {red} |")
+            f"{_expert(info)} | {red} |")
     text = "\n".join([__doc__.split("\n\n")[0], "", *lines]) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)

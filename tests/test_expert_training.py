@@ -69,7 +69,9 @@ def test_an_expert_that_jumps_past_the_window_is_stepped_back(tmp_path: Path) ->
     # expert's own training, seed 0: three jumps).
     expert = train_expert(get_task(IP), ExpertConfig(seed=0))
     info = expert.info
-    assert info.in_window and 0.65 <= info.normalised <= 0.75 and info.final_episodes == 100
+    # confirmed on 100 fresh episodes, and 100 more at a time while undecided, up to 400
+    assert info.in_window and 0.65 <= info.normalised <= 0.75 and info.final_episodes in (100, 200, 300, 400)
+    assert info.history[-1]["confirm_episodes"] == info.final_episodes
     assert info.overshoots >= 1
     history = info.history
     jumps = [i for i, h in enumerate(history) if h["where"] == "above"]
