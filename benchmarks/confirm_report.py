@@ -40,8 +40,9 @@ def main() -> int:
         d = json.loads(f.read_text())
         targets[m["label"]] = d["target"]
         runs.setdefault((m["label"], int(m["seed"])), {})[int(m["k"])] = _summary(d)
-    lines = ["| run | seed | G_tar | n_fine single | n_fine confirmed | crossings turned down (steps: 30-ep mean / "
-             "pooled) | eval steps single | eval steps confirmed |", "|---|---:|---:|---:|---:|---|---:|---:|"]
+    lines = ["| run | seed | G_tar | n_fine single | n_fine confirmed | crossings turned down (training step, n_fro "
+             "included: first evaluation's mean / pooled mean) | eval steps single | eval steps confirmed |",
+             "|---|---:|---:|---:|---:|---|---:|---:|"]
     for (label, seed), by_k in sorted(runs.items()):
         if 0 not in by_k or len(by_k) < 2:
             continue
