@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -33,7 +32,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from .config import BCConfig
 from .data import Trajectories
-from .fileio import temp_file
+from .fileio import replacing
 from .normalization import Normalizer
 from .pretraining import FitReport, behavioural_cloning
 
@@ -99,11 +98,5 @@ def cached_behavioural_cloning(
 
 
 def _save(path: Path, entry: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temp_file(path.parent, prefix=f".{path.stem}.")
-    try:
+    with replacing(path) as tmp:
         th.save(entry, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

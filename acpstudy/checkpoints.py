@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from .errors import AcpStudyError
-from .fileio import temp_file
+from .fileio import replacing
 
 __all__ = ["CHECKPOINT_EVERY", "STATE_FILE", "CheckpointError", "Checkpointing", "checkpoint_dir", "config_key"]
 
@@ -89,17 +89,12 @@ class Checkpointing:
 
         self.directory.mkdir(parents=True, exist_ok=True)
         name = f"policy-{int(state['steps'])}.pt"
-        tmp = temp_file(self.directory, prefix=".policy.")  # 0644: workers of other users read it
-        try:
+        with replacing(self.directory / name) as tmp:  # 0644: workers of other users read it
             th.save(tensors, tmp)
-            digest = hashlib.sha256(Path(tmp).read_bytes()).hexdigest()
-            os.replace(tmp, self.directory / name)
-        finally:
-            Path(tmp).unlink(missing_ok=True)
+            digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
         record = {**state, "format": FORMAT, "key": self.key, "tensors": name, "tensors_sha256": digest}
-        tmp = temp_file(self.directory, prefix=".state.")
-        tmp.write_text(json.dumps(record))
-        os.replace(tmp, self.directory / STATE_FILE)
+        with replacing(self.directory / STATE_FILE) as tmp:
+            tmp.write_text(json.dumps(record))
         for old in self.directory.glob("policy-*.pt"):
             if old.name != name:
                 old.unlink(missing_ok=True)

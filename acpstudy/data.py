@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError, DataError
-from .fileio import temp_file
+from .fileio import replacing
 
 __all__ = ["Trajectories", "discounted_returns", "extended_step_limit", "load_trajectories"]
 
@@ -197,11 +197,9 @@ class Trajectories:
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write a compressed ``.npz`` atomically (a crash leaves no half-written file)."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         header = {"format": _FORMAT, "env_id": self.env_id, "source": self.source, "metadata": self.metadata}
-        tmp = temp_file(path.parent, prefix=f".{path.name}.", suffix=".npz")
         extra = {} if self.final_observations is None else {"final_observations": self.final_observations}
-        try:
+        with replacing(path, suffix=".npz") as tmp:
             np.savez_compressed(
                 tmp,
                 observations=self.observations,
@@ -213,10 +211,6 @@ class Trajectories:
                 header=np.array(json.dumps(header)),
                 **extra,  # type: ignore[arg-type]
             )
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
         return path
 
 

@@ -1,4 +1,5 @@
-"""Files written for a shared cache, bank or checkpoint folder are readable by other users."""
+"""Files written for a shared cache, bank or checkpoint folder are readable by other users, and
+replaced whole or not at all."""
 
 from __future__ import annotations
 
@@ -6,9 +7,10 @@ import os
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from acpstudy.data import Trajectories
-from acpstudy.fileio import temp_dir, temp_file
+from acpstudy.fileio import replacing, temp_dir, temp_file
 
 
 def test_temporaries_are_readable_by_others(tmp_path: Path) -> None:
@@ -28,3 +30,25 @@ def test_saved_demonstrations_are_readable_by_others(tmp_path: Path) -> None:
                          source="test")
     path = demos.save(tmp_path / "demos.npz")
     assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_replacing_keeps_the_old_file_when_the_write_fails(tmp_path: Path) -> None:
+    dest = tmp_path / "record.json"
+    dest.write_text("old")
+    with pytest.raises(RuntimeError), replacing(dest) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("disk full")
+    assert dest.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["record.json"]  # no temporary left behind
+    with replacing(dest) as tmp:
+        tmp.write_text("new")
+    assert dest.read_text() == "new" and dest.stat().st_mode & 0o777 == 0o644
+    assert [p.name for p in tmp_path.iterdir()] == ["record.json"]
+
+
+def test_replacing_without_creating_hands_over_a_fresh_name(tmp_path: Path) -> None:
+    dest = tmp_path / "sub" / "artifact.bin"  # the folder is created
+    with replacing(dest, create=False) as tmp:
+        assert not tmp.exists() and tmp.parent == dest.parent
+        tmp.write_bytes(b"x")
+    assert dest.read_bytes() == b"x"

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -24,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ExpertError
-from ..fileio import temp_file
+from ..fileio import replacing
 from .record import META_FILE
 
 __all__ = ["recheck_expert"]
@@ -75,10 +74,6 @@ def recheck_expert(env_id: str, bank: Path, *, episodes: int = 400, batch: int =
         "seconds": round(time.perf_counter() - started, 1), "git_revision": git_revision(),
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    tmp = temp_file(folder, prefix=f".{META_FILE}.")
-    try:  # the record is replaced whole or not at all
+    with replacing(meta_file) as tmp:  # the record is replaced whole or not at all
         tmp.write_text(json.dumps({**meta, "recheck": result}, indent=1))
-        os.replace(tmp, meta_file)
-    finally:
-        tmp.unlink(missing_ok=True)
     return result

@@ -20,6 +20,7 @@ from typing import Any
 import optuna
 
 from ..errors import DataError
+from ..fileio import replacing
 from ..provenance import collect_provenance
 from ..storage import open_storage
 from ..tasks import PAPER_TASKS
@@ -46,10 +47,8 @@ class ExportReport:
 
 
 def _write(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    with replacing(path) as tmp:
+        tmp.write_text(text)
     return path
 
 

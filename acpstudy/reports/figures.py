@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ..fileio import replacing
 from ..methods import ABLATION_METHODS, ACP, AP, COMPARED, METHODS, TABLE_METHODS
 from ..records import SeedCurve
 from .ablations import AblationRow
@@ -252,9 +253,8 @@ def save_matplotlib(fig: Figure, out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{fig.slug}.png", out_dir / f"{fig.slug}.pdf"]
     for p in paths:
-        tmp = p.with_name(f".{p.stem}.tmp{p.suffix}")
-        f.savefig(tmp, dpi=150)
-        tmp.replace(p)
+        with replacing(p, suffix=p.suffix) as tmp:
+            f.savefig(tmp, dpi=150)
     plt.close(f)
     return paths
 

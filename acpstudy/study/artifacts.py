@@ -11,7 +11,6 @@ import os
 import shutil
 import tarfile
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +21,7 @@ from optuna.artifacts.exceptions import ArtifactNotFound
 from ..data import Trajectories, load_trajectories
 from ..errors import ConfigError, ExpertError
 from ..experts import Expert, get_expert, load_expert, shipped_expert
-from ..fileio import temp_dir
+from ..fileio import replacing, temp_dir
 from ..pipelines import default_cache_dir
 from ..storage import ARTIFACTS_ATTR, artifact_store, resolve_artifact_location
 from .spec import DEMOS_ATTR, EXPERT_ATTR, StudySpec
@@ -73,13 +72,8 @@ def store_file_artifact(study: optuna.Study, store: Any, path: Path, attr: str, 
 
 def _download(store: Any, artifact_id: str, dest: Path) -> Path:
     """Download an artifact to ``dest`` atomically (Optuna refuses an existing target file)."""
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.parent / f".{dest.name}.{os.getpid()}.{time.time_ns()}"
-    try:
+    with replacing(dest, create=False) as tmp:
         optuna.artifacts.download_artifact(artifact_store=store, artifact_id=artifact_id, file_path=str(tmp))
-        os.replace(tmp, dest)
-    finally:
-        tmp.unlink(missing_ok=True)
     return dest
 
 
