@@ -249,3 +249,56 @@ def test_a_snapshot_without_its_buffer_refills_with_the_policy_before_updating(t
     assert model.gradient_steps == 0  # still collecting
     model.learn(100, callback=_WindowSearch(resumed), reset_num_timesteps=False)
     assert model.gradient_steps == 1 and not np.array_equal(model.predict(obs, deterministic=True)[0], before)
+
+
+def test_a_snapshot_resumes_from_the_tail_of_its_buffer(tmp_path: Path) -> None:
+    """A buffer too large to commit (Humanoid's) travels as its newest transitions: ``experts
+    pack`` cuts them from a buffer that wrapped around, oldest kept first, observations as float32;
+    a resume without ``buffer.npz`` loads them and updates at once (no refill), and records it."""
+    import dataclasses
+
+    import numpy as np
+
+    from acpstudy.experts.recipe import recipe
+    from acpstudy.experts.training import SearchSettings, _Run, _WindowSearch
+
+    task = get_task(IP)
+    r = dataclasses.replace(recipe(task, "sac"), backend="sb3", budget=10_000,
+                            kwargs={"learning_starts": 50, "buffer_size": 200, "policy_kwargs": {"net_arch": [16]}})
+    window = expert_window(task, 0.65, 0.1, baseline=lambda: 0.0)
+    never = SearchSettings(eval_every=10**6, eval_near=10**6, eval_min=10**6)
+
+    def run() -> _Run:
+        return _Run(task, r, window, never, seed=0, snapshot_dir=tmp_path / "snap", progress=None,
+                    fingerprint="test")
+
+    first = run()
+    first.build()
+    first.model.learn(330, callback=_WindowSearch(first))  # 330 steps into 200 slots: wrapped, pos 130
+    first.write_stop_snapshot()
+    old = first.model.replay_buffer
+    assert old.full and old.pos == 130
+    order = (np.arange(200) + 130) % 200  # oldest first
+    newest = order[-120:]
+
+    out = subprocess.run([sys.executable, "-m", "acpstudy", "experts", "pack", "--task", IP, "--transitions", "120",
+                          "--bank", str(tmp_path / "bank")], capture_output=True, text=True)
+    assert out.returncode != 0 and out.stderr.count("\n") == 1 and "no snapshot with a replay buffer" in out.stderr
+    (tmp_path / "bank" / ".snapshots").mkdir(parents=True)
+    (tmp_path / "snap").rename(tmp_path / "bank" / ".snapshots" / IP)
+    out = subprocess.run([sys.executable, "-m", "acpstudy", "experts", "pack", "--task", IP, "--transitions", "120",
+                          "--bank", str(tmp_path / "bank")], capture_output=True, text=True, check=True)
+    assert "the newest 120 of 200 transitions" in out.stdout
+    (tmp_path / "bank" / ".snapshots" / IP).rename(tmp_path / "snap")
+    (tmp_path / "snap" / "buffer.npz").unlink()
+
+    resumed = run()
+    resumed.build()
+    buf = resumed.model.replay_buffer
+    assert buf.pos == 120 and not buf.full and resumed.model.gradient_steps == 1  # updating, not refilling
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        want = getattr(old, name)[newest]
+        assert np.array_equal(getattr(buf, name)[:120], want.astype(np.float32).astype(want.dtype)), name
+    assert resumed.state["tail_resumes"] == [[330, 120]] and resumed.state["resumed_from"][-1] == 330
+    resumed.model.learn(20, callback=_WindowSearch(resumed), reset_num_timesteps=False)
+    assert buf.pos == 140

@@ -20,7 +20,7 @@ from ..tasks import DISCRETE_TASKS, PAPER_TASKS, get_task
 from .record import META_FILE, ExpertConfig, ExpertInfo
 from .store import bank_dir, expert_fingerprint, save_atomically, train_expert
 
-__all__ = ["BankEntry", "bank_entries", "train_into_bank"]
+__all__ = ["BankEntry", "bank_entries", "default_bank", "train_into_bank"]
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,7 @@ class BankEntry:
         }
 
 
-def _default_bank() -> Path:
+def default_bank() -> Path:
     bank = bank_dir()
     if bank is None:
         raise ExpertError("no expert bank: $ACPSTUDY_EXPERT_BANK is 'none' and no bank=PATH was given")
@@ -95,7 +95,7 @@ def _default_bank() -> Path:
 
 def bank_entries(bank: Path | None = None, config: ExpertConfig | None = None) -> list[BankEntry]:
     """Every registry task (the paper's, then the discrete ones) with what the bank holds for it."""
-    bank = bank or _default_bank()
+    bank = bank or default_bank()
     config = config or ExpertConfig()
     rows = []
     for env_id in (*PAPER_TASKS, *DISCRETE_TASKS):
@@ -126,7 +126,7 @@ def bank_entries(bank: Path | None = None, config: ExpertConfig | None = None) -
 def train_into_bank(env_id: str, config: ExpertConfig | None = None, *, bank: Path | None = None,
                     replace: bool = False, progress: bool = True) -> ExpertInfo:
     """Train (or resume) the expert of ``env_id`` and put it in the bank."""
-    bank = bank or _default_bank()
+    bank = bank or default_bank()
     config = config or ExpertConfig()
     task = get_task(env_id)
     folder = bank / task.env_id

@@ -62,19 +62,30 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_recheck(args: argparse.Namespace) -> int:
     import sys
 
-    from .bank import _default_bank
+    from .bank import default_bank
     from .recheck import recheck_expert
 
     def progress(done: int, mean: float) -> None:
         print(f"\r{task}: {done}/{args.episodes} episodes, mean {mean:.4g}", end="", file=sys.stderr, flush=True)
 
     for task in args.tasks:
-        rc = recheck_expert(task, args.bank or _default_bank(), episodes=args.episodes, batch=args.batch,
+        rc = recheck_expert(task, args.bank or default_bank(), episodes=args.episodes, batch=args.batch,
                             progress=progress)
         print(file=sys.stderr)
         lo, hi = rc["normalised_95"]
         print(f"{task}: {rc['return']:.5g} ± {rc['se']:.3g} (SE) over {rc['episodes']} fresh episodes, normalised "
               f"{rc['normalised']:.3f} (95%: {lo:.3f} to {hi:.3f}), in window: {'yes' if rc['in_window'] else 'no'}")
+    return 0
+
+
+def _cmd_pack(args: argparse.Namespace) -> int:
+    from .bank import default_bank
+    from .snapshots import write_buffer_tail
+
+    for task in args.tasks:
+        out = write_buffer_tail((args.bank or default_bank()) / ".snapshots" / task, args.transitions)
+        print(f"{task}: the newest {out['transitions']:,} of {out['of']:,} transitions, "
+              f"{out['bytes'] / 2**20:.1f} MB (buffer.npz: {out['buffer_bytes'] / 2**20:.1f} MB), in buffer-tail.npz")
     return 0
 
 
@@ -108,3 +119,10 @@ def register(sub: Any) -> None:
     recheck.add_argument("--bank", type=Path, help="the bank folder (default: $ACPSTUDY_EXPERT_BANK or the "
                          "repository's benchmarks/experts)")
     recheck.set_defaults(handler=_cmd_recheck)
+    pack = esub.add_parser("pack", help="the newest transitions of a stopped training's replay buffer, small enough "
+                           "to commit (buffer-tail.npz; a resume without buffer.npz loads it)")
+    pack.add_argument("--task", dest="tasks", action="append", required=True, metavar="TASK", help="repeatable")
+    pack.add_argument("--transitions", type=positive_int, default=100_000, help="transitions kept (default: 100,000)")
+    pack.add_argument("--bank", type=Path, help="the bank folder (default: $ACPSTUDY_EXPERT_BANK or the "
+                      "repository's benchmarks/experts)")
+    pack.set_defaults(handler=_cmd_pack)

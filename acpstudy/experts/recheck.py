@@ -39,7 +39,7 @@ def recheck_expert(env_id: str, bank: Path, *, episodes: int = 400, batch: int =
     from ..tasks import get_task
     from .loading import load_expert
     from .record import ACTOR_FILE
-    from .store import _check_hash
+    from .store import check_hash
 
     if episodes < 2 or batch < 1:
         raise ExpertError(f"a recheck needs at least 2 episodes and a batch of 1, got {episodes} and {batch}")
@@ -53,7 +53,7 @@ def recheck_expert(env_id: str, bank: Path, *, episodes: int = 400, batch: int =
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise ExpertError(f"the record {str(meta_file)!r} is corrupted ({exc.__class__.__name__}): "
                           "no window to recheck against") from None
-    _check_hash(folder / ACTOR_FILE, meta)
+    check_hash(folder / ACTOR_FILE, meta)
     expert = load_expert(folder / ACTOR_FILE, get_task(env_id))
     seed = stage_seed(int(meta.get("seed") or 0), "expert-recheck") if seed is None else seed
     returns: list[float] = []

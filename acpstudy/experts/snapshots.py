@@ -13,6 +13,13 @@ A disk snapshot is a folder: ``model.zip`` (SB3's own save, optimiser states inc
 episode ends; optional on resume),
 ``vecnormalize.pkl`` and ``state.json`` (the search state). It is written to a temporary folder and
 renamed into place, so a killed process leaves the previous snapshot intact.
+
+A buffer too large to commit (Humanoid's: 348 float64 observations a step, about 2 KB compressed,
+so 500 MB at 250k steps against a 512 MB limit per submission) travels to the next machine as
+``buffer-tail.npz``: its newest transitions only (:func:`write_buffer_tail`, ``acpstudy experts
+pack``), observations rounded to float32, which is all the networks ever see of them (SB3 casts
+them to float32 tensors, SBX's JAX arrays are float32). A resume without ``buffer.npz`` loads the
+tail and goes on updating at once; without either it refills with the policy.
 """
 
 from __future__ import annotations
@@ -28,9 +35,12 @@ from typing import Any
 import numpy as np
 
 from ..errors import ExpertError
-from ..fileio import temp_dir
+from ..fileio import replacing, temp_dir
 
-__all__ = ["MemorySnapshot", "load_buffer", "read_disk_snapshot", "save_buffer", "write_disk_snapshot"]
+__all__ = ["BUFFER_FILE", "TAIL_FILE", "MemorySnapshot", "load_buffer", "read_disk_snapshot", "save_buffer",
+           "write_buffer_tail", "write_disk_snapshot"]
+
+BUFFER_FILE, TAIL_FILE = "buffer.npz", "buffer-tail.npz"
 
 
 def _is_sbx(model: Any) -> bool:
@@ -215,6 +225,61 @@ def load_buffer(buffer: Any, path: Path) -> None:
         _expand_next(buffer, buffer.buffer_size if buffer.full else int(buffer.pos), f)
 
 
+def write_buffer_tail(directory: Path, transitions: int) -> dict[str, Any]:
+    """Write the newest ``transitions`` of the snapshot's ``buffer.npz`` to ``buffer-tail.npz`` beside
+    it (plain replay buffers; HER's episode bookkeeping is not cut, Fetch's buffers are small).
+
+    The buffer is rebuilt as an SB3 ``ReplayBuffer`` (its next observations expanded by
+    :func:`load_buffer`), its slots copied in the order they were written, oldest of the kept first,
+    into a buffer of the tail's size, and saved by :func:`save_buffer`.
+    """
+    from gymnasium import spaces
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    src = directory / BUFFER_FILE
+    if not src.is_file():
+        raise ExpertError(f"{str(src)!r} is missing: no snapshot with a replay buffer to cut a tail from")
+    try:
+        with np.load(src, allow_pickle=False) as f:
+            if any("//" in n for n in f.files) or "ep_length" in f.files:
+                raise ExpertError(f"{str(src)!r} is a dict or HER buffer: commit it whole (git add -f)")
+            obs, actions = f["observations"], f["actions"]
+            pos, full = int(f["__pos"]), bool(f["__full"])
+    except ExpertError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a damaged file: one clear error
+        raise ExpertError(f"replay buffer {str(src)!r} is unreadable ({type(exc).__name__}: {exc})") from None
+    n, n_envs = obs.shape[:2]
+
+    def buffer(size: int, obs_dtype: Any) -> Any:
+        return ReplayBuffer(size, spaces.Box(-np.inf, np.inf, obs.shape[2:], obs_dtype),
+                            spaces.Box(-np.inf, np.inf, actions.shape[2:], actions.dtype), n_envs=n_envs)
+
+    whole = buffer(n, obs.dtype)
+    load_buffer(whole, src)
+    order = (np.arange(n) + pos) % n if full else np.arange(n)  # oldest first
+    keep = order[-transitions:]
+    tail = buffer(len(keep), np.float32 if obs.dtype == np.float64 else obs.dtype)
+    for name, value in vars(whole).items():
+        if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == n:
+            getattr(tail, name)[:] = value[keep]
+    tail.pos, tail.full = len(keep), False
+    with replacing(directory / TAIL_FILE, suffix=".npz") as tmp:
+        save_buffer(tail, tmp)
+    return {"transitions": len(keep), "of": n, "bytes": (directory / TAIL_FILE).stat().st_size,
+            "buffer_bytes": src.stat().st_size}
+
+
+def load_snapshot_buffer(buffer: Any, directory: Path) -> str:
+    """Fill ``buffer`` from the snapshot in ``directory``: "whole" (``buffer.npz``), "tail"
+    (``buffer-tail.npz``, the newest transitions only) or "none" (neither is there)."""
+    for name, kind in ((BUFFER_FILE, "whole"), (TAIL_FILE, "tail")):
+        if (directory / name).is_file():
+            load_buffer(buffer, directory / name)
+            return kind
+    return "none"
+
+
 # -- the snapshot folder -----------------------------------------------------------------------
 
 
@@ -226,7 +291,7 @@ def write_disk_snapshot(directory: Path, model: Any, vec_normalize: Any, state: 
         model.save(tmp / "model.zip")
         buffer = getattr(model, "replay_buffer", None)
         if buffer is not None:
-            save_buffer(buffer, tmp / "buffer.npz")
+            save_buffer(buffer, tmp / BUFFER_FILE)
         if vec_normalize is not None:
             vec_normalize.save(str(tmp / "vecnormalize.pkl"))
         (tmp / "state.json").write_text(json.dumps(state, indent=1))

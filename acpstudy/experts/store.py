@@ -35,7 +35,7 @@ from .record import ACTOR_FILE, META_FILE, Expert, ExpertConfig, ExpertInfo
 from .targets import ExpertWindow, expert_window, trivial_return
 from .training import SearchSettings, train_in_window
 
-__all__ = ["bank_dir", "expert_fingerprint", "get_expert", "shipped_expert", "train_expert"]
+__all__ = ["bank_dir", "check_hash", "expert_fingerprint", "get_expert", "shipped_expert", "train_expert"]
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +152,7 @@ def _from_bank(task: TaskSpec, fingerprint: str) -> Expert | None:
     meta = _read_meta(folder)
     if meta.get("fingerprint") != fingerprint:
         return None
-    _check_hash(folder / ACTOR_FILE, meta)
+    check_hash(folder / ACTOR_FILE, meta)
     return load_expert(folder / ACTOR_FILE, task, info=ExpertInfo.from_dict({**meta, "source": f"bank:{folder}"}))
 
 
@@ -161,7 +161,7 @@ def shipped_expert(task: TaskSpec, config: ExpertConfig | None = None) -> Expert
     return _from_bank(task, expert_fingerprint(task, config or ExpertConfig()))
 
 
-def _check_hash(path: Path, meta: dict[str, Any]) -> None:
+def check_hash(path: Path, meta: dict[str, Any]) -> None:
     want = meta.get("file_sha256")
     if want and hashlib.sha256(path.read_bytes()).hexdigest() != want:
         raise ExpertError(f"expert file {str(path)!r} does not match the sha256 of its record (changed or damaged)")

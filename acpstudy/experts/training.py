@@ -53,7 +53,7 @@ from ..seeding import stage_seed
 from ..tasks import TaskSpec
 from .actor import ActorNet, actor_from_model
 from .recipe import Recipe, algorithm_class
-from .snapshots import MemorySnapshot, load_buffer, read_disk_snapshot, write_disk_snapshot
+from .snapshots import MemorySnapshot, load_snapshot_buffer, read_disk_snapshot, write_disk_snapshot
 from .targets import ExpertWindow, confirm, near_window
 
 __all__ = ["SearchSettings", "TrainingOutcome", "train_in_window"]
@@ -179,12 +179,10 @@ class _Run:
                 self.vec_normalize.training = True
             custom = {"action_noise": self.recipe.build_kwargs(self.task).get("action_noise")}
             self.model = cls.load(directory / "model.zip", env=venv, device="cpu", custom_objects=custom)
-            buffer_file = directory / "buffer.npz"
-            if getattr(self.model, "replay_buffer", None) is not None:
-                if buffer_file.is_file():
-                    load_buffer(self.model.replay_buffer, buffer_file)
-                else:  # e.g. a snapshot committed without its buffer: refill before updating again
-                    self._refill_with_policy()
+            buffer: Any = getattr(self.model, "replay_buffer", None)
+            kind = "none" if buffer is None else load_snapshot_buffer(buffer, directory)
+            if buffer is not None and kind == "none":  # a snapshot committed without its buffer: refill
+                self._refill_with_policy()
         except ExpertError:
             raise
         except Exception as exc:  # noqa: BLE001 - any damage to the files: one clear error
@@ -200,8 +198,11 @@ class _Run:
         self.final_ev.calls = sum(-(-h.get("confirm_episodes", batch) // batch) for h in history if "confirm" in h)
         self.wall_before = float(saved.get("wall", 0.0))
         self.state["resumed_from"].append(int(self.model.num_timesteps))
+        if kind == "tail":  # recorded: this resume was not exact
+            self.state.setdefault("tail_resumes", []).append([int(self.model.num_timesteps), int(buffer.pos)])
         self._last_disk = (int(self.model.num_timesteps), time.perf_counter())
-        self._say(f"resumed from the snapshot at step {self.model.num_timesteps:,}")
+        tail = f" with the newest {buffer.pos:,} transitions of its buffer" if kind == "tail" else ""
+        self._say(f"resumed from the snapshot at step {self.model.num_timesteps:,}{tail}")
 
     def _refill_with_policy(self) -> None:
         """Collect the recipe's ``learning_starts`` steps with the trained policy (its exploration
