@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from acpstudy.cli import main
 from acpstudy.errors import ExpertError
 from acpstudy.experts import (
     ExpertConfig,
@@ -251,7 +252,7 @@ def test_a_snapshot_without_its_buffer_refills_with_the_policy_before_updating(t
     assert model.gradient_steps == 1 and not np.array_equal(model.predict(obs, deterministic=True)[0], before)
 
 
-def test_a_snapshot_resumes_from_the_tail_of_its_buffer(tmp_path: Path) -> None:
+def test_a_snapshot_resumes_from_the_tail_of_its_buffer(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A buffer too large to commit (Humanoid's) travels as its newest transitions: ``experts
     pack`` cuts them from a buffer that wrapped around, oldest kept first, observations as float32;
     a resume without ``buffer.npz`` loads them and updates at once (no refill), and records it."""
@@ -286,9 +287,8 @@ def test_a_snapshot_resumes_from_the_tail_of_its_buffer(tmp_path: Path) -> None:
     assert out.returncode != 0 and out.stderr.count("\n") == 1 and "no snapshot with a replay buffer" in out.stderr
     (tmp_path / "bank" / ".snapshots").mkdir(parents=True)
     (tmp_path / "snap").rename(tmp_path / "bank" / ".snapshots" / IP)
-    out = subprocess.run([sys.executable, "-m", "acpstudy", "experts", "pack", "--task", IP, "--transitions", "120",
-                          "--bank", str(tmp_path / "bank")], capture_output=True, text=True, check=True)
-    assert "the newest 120 of 200 transitions" in out.stdout
+    assert main(["experts", "pack", "--task", IP, "--transitions", "120", "--bank", str(tmp_path / "bank")]) == 0
+    assert "the newest 120 of 200 transitions" in capsys.readouterr().out
     (tmp_path / "bank" / ".snapshots" / IP).rename(tmp_path / "snap")
     (tmp_path / "snap" / "buffer.npz").unlink()
 

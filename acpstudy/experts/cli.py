@@ -84,8 +84,8 @@ def _cmd_pack(args: argparse.Namespace) -> int:
 
     for task in args.tasks:
         out = write_buffer_tail((args.bank or default_bank()) / ".snapshots" / task, args.transitions)
-        print(f"{task}: the newest {out['transitions']:,} of {out['of']:,} transitions, "
-              f"{out['bytes'] / 2**20:.1f} MB (buffer.npz: {out['buffer_bytes'] / 2**20:.1f} MB), in buffer-tail.npz")
+        print(f"{task}: the newest {out.transitions:,} of {out.of:,} transitions, "
+              f"{out.bytes / 2**20:.1f} MB (buffer.npz: {out.buffer_bytes / 2**20:.1f} MB), in buffer-tail.npz")
     return 0
 
 

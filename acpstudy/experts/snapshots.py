@@ -37,8 +37,8 @@ import numpy as np
 from ..errors import ExpertError
 from ..fileio import replacing, temp_dir
 
-__all__ = ["BUFFER_FILE", "TAIL_FILE", "MemorySnapshot", "load_buffer", "read_disk_snapshot", "save_buffer",
-           "write_buffer_tail", "write_disk_snapshot"]
+__all__ = ["BUFFER_FILE", "TAIL_FILE", "BufferTail", "MemorySnapshot", "load_buffer", "load_snapshot_buffer",
+           "read_disk_snapshot", "save_buffer", "write_buffer_tail", "write_disk_snapshot"]
 
 BUFFER_FILE, TAIL_FILE = "buffer.npz", "buffer-tail.npz"
 
@@ -225,7 +225,17 @@ def load_buffer(buffer: Any, path: Path) -> None:
         _expand_next(buffer, buffer.buffer_size if buffer.full else int(buffer.pos), f)
 
 
-def write_buffer_tail(directory: Path, transitions: int) -> dict[str, Any]:
+@dataclass(frozen=True)
+class BufferTail:
+    """What :func:`write_buffer_tail` kept."""
+
+    transitions: int  #: transitions in the tail
+    of: int  #: transitions in the whole buffer
+    bytes: int  #: size of ``buffer-tail.npz``
+    buffer_bytes: int  #: size of ``buffer.npz``
+
+
+def write_buffer_tail(directory: Path, transitions: int) -> BufferTail:
     """Write the newest ``transitions`` of the snapshot's ``buffer.npz`` to ``buffer-tail.npz`` beside
     it (plain replay buffers; HER's episode bookkeeping is not cut, Fetch's buffers are small).
 
@@ -266,8 +276,7 @@ def write_buffer_tail(directory: Path, transitions: int) -> dict[str, Any]:
     tail.pos, tail.full = len(keep), False
     with replacing(directory / TAIL_FILE, suffix=".npz") as tmp:
         save_buffer(tail, tmp)
-    return {"transitions": len(keep), "of": n, "bytes": (directory / TAIL_FILE).stat().st_size,
-            "buffer_bytes": src.stat().st_size}
+    return BufferTail(len(keep), n, (directory / TAIL_FILE).stat().st_size, src.stat().st_size)
 
 
 def load_snapshot_buffer(buffer: Any, directory: Path) -> str:
