@@ -302,3 +302,21 @@ def test_a_snapshot_resumes_from_the_tail_of_its_buffer(tmp_path: Path, capsys: 
     assert resumed.state["tail_resumes"] == [[330, 120]] and resumed.state["resumed_from"][-1] == 330
     resumed.model.learn(20, callback=_WindowSearch(resumed), reset_num_timesteps=False)
     assert buf.pos == 140
+
+
+def test_the_listing_says_whether_a_training_resumes_with_its_buffer(tmp_path: Path,
+                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    from acpstudy.experts.bank import bank_entries
+
+    for task, files in (("Hopper-v5", ["buffer-tail.npz"]), ("Walker2d-v5", []), ("Ant-v5", ["buffer.npz"]),
+                        (IP, [])):
+        snap = tmp_path / ".snapshots" / task
+        snap.mkdir(parents=True)
+        (snap / "state.json").write_text(json.dumps({"steps": 1234}))
+        for name in files:
+            (snap / name).write_bytes(b"")
+    kinds = {e.task: e.snapshot_buffer for e in bank_entries(tmp_path) if e.status == "training"}
+    assert kinds == {"Hopper-v5": "tail", "Walker2d-v5": "none", "Ant-v5": "whole", IP: None}  # IP: PPO, no buffer
+    assert main(["experts", "--bank", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "training (snapshot at 1,234, buffer tail)" in out and "training (snapshot at 1,234, no buffer)" in out

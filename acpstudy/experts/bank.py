@@ -18,6 +18,7 @@ from typing import Any
 from ..errors import ExpertError
 from ..tasks import DISCRETE_TASKS, PAPER_TASKS, get_task
 from .record import META_FILE, ExpertConfig, ExpertInfo
+from .snapshots import BUFFER_FILE, TAIL_FILE
 from .store import bank_dir, expert_fingerprint, save_atomically, train_expert
 
 __all__ = ["BankEntry", "bank_entries", "default_bank", "train_into_bank"]
@@ -31,6 +32,9 @@ class BankEntry:
     backend: str
     info: ExpertInfo | None
     snapshot_steps: int | None
+    #: an off-policy training's snapshot: its replay buffer "whole" (resumes exactly), a "tail"
+    #: (``experts pack``) or "none" (refilled with the policy on resume); None: no such snapshot
+    snapshot_buffer: str | None
     target: float | None
     expert_target: float | None
     fingerprint_matches: bool
@@ -67,6 +71,7 @@ class BankEntry:
             "status": self.status,
             "algo": self.algo,
             "backend": self.backend,
+            "snapshot_buffer": self.snapshot_buffer,
             "training_steps": None if i is None else i.training_steps,
             "spent_steps": None if i is None else i.spent_steps,
             "wall_seconds": None if i is None else i.wall_seconds,
@@ -105,9 +110,12 @@ def bank_entries(bank: Path | None = None, config: ExpertConfig | None = None) -
         info = None
         if (folder / META_FILE).is_file():
             info = ExpertInfo.from_dict(json.loads((folder / META_FILE).read_text()))
-        snapshot_steps = None
+        snapshot_steps = snapshot_buffer = None
         if (snap / "state.json").is_file():
             snapshot_steps = int(json.loads((snap / "state.json").read_text()).get("steps", 0))
+            if algo != "ppo":
+                files = ((BUFFER_FILE, "whole"), (TAIL_FILE, "tail"))
+                snapshot_buffer = next((kind for name, kind in files if (snap / name).is_file()), "none")
         matches = False
         if task.target_return is None:
             status = "no target"
@@ -117,6 +125,7 @@ def bank_entries(bank: Path | None = None, config: ExpertConfig | None = None) -
         rows.append(BankEntry(
             task=env_id, status=status, algo=algo if info is None else info.algo,
             backend="" if info is None else info.backend, info=info, snapshot_steps=snapshot_steps,
+            snapshot_buffer=snapshot_buffer,
             target=task.target_return, expert_target=None if info is None else info.target_return,
             fingerprint_matches=matches,
         ))

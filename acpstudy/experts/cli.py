@@ -33,7 +33,10 @@ def _cmd_list(args: argparse.Namespace) -> int:
     for r in rows:
         d = r.to_dict()
         ret = "-" if d["return"] is None else f"{d['return']:.4g} ± {d['return_std']:.3g} ({d['episodes']})"
-        status = r.status if r.status != "training" else f"training (snapshot at {r.snapshot_steps:,})"
+        status = r.status
+        if r.status == "training":
+            buffer = {"whole": "", "tail": ", buffer tail", "none": ", no buffer", None: ""}[r.snapshot_buffer]
+            status = f"training (snapshot at {r.snapshot_steps:,}{buffer})"
         if r.status == "shipped" and not r.fingerprint_matches:
             status += " (other recipe)"
         rc = d["recheck"]
