@@ -320,3 +320,52 @@ def test_the_listing_says_whether_a_training_resumes_with_its_buffer(tmp_path: P
     assert main(["experts", "--bank", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "training (snapshot at 1,234, buffer tail)" in out and "training (snapshot at 1,234, no buffer)" in out
+
+
+def test_fresh_scores_place_their_95_percent_interval_against_the_window() -> None:
+    """The holdout's rule: an actor is kept from the window only when the 95% interval of its
+    fresh episodes' mean lies wholly outside it (zero torques on InvertedPendulum: about 24)."""
+    import numpy as np
+
+    from acpstudy.experts.recheck import score_fresh
+
+    def zero(obs: np.ndarray) -> np.ndarray:
+        return np.zeros((len(obs), 1), np.float32)
+
+    def place(low: float, high: float) -> dict[str, object]:
+        window = {"baseline": 0.0, "target": 1000.0, "low": low, "high": high}
+        return score_fresh(zero, IP, window, episodes=20, batch=10, seed=3, flatten=True)
+
+    inside = place(0.0, 1000.0)
+    mean, se = float(inside["return"]), float(inside["se"])  # type: ignore[arg-type]
+    assert inside["interval"] == "in" and inside["in_window"] and inside["episodes"] == 20 and se > 0
+    assert place(mean + 3 * se, 1000.0)["interval"] == "below"
+    assert place(0.0, mean - 3 * se)["interval"] == "above"
+    assert place(mean + se, 1000.0)["interval"] == "in"  # outside, but not beyond doubt: not rejected
+    assert not place(mean + se, 1000.0)["in_window"]
+
+
+@pytest.mark.slow  # a real expert training with two holdouts (about a minute here)
+def test_a_confirmation_that_its_holdout_puts_outside_the_window_is_not_accepted(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first holdout is made to say "below" (as Reacher's recheck did of its accepted expert):
+    the run goes on training, and accepts only a later actor whose own holdout, on episodes of
+    another seed, does not rule the window out."""
+    from acpstudy.experts import training
+
+    real = training._Run._holdout
+    seen: list[dict[str, object]] = []
+
+    def first_below(run: training._Run, actor: object) -> dict[str, object]:
+        out = real(run, actor)
+        seen.append(out)
+        return {**out, "interval": "below"} if len(seen) == 1 else out
+
+    monkeypatch.setattr(training._Run, "_holdout", first_below)
+    info = train_expert(get_task(IP), ExpertConfig(seed=0)).info
+    held = [h for h in info.history if "holdout" in h]
+    assert len(held) >= 2 and held[0]["where"] == "below" and held[-1]["where"] == "in"
+    assert held[-1]["step"] > held[0]["step"] and held[-1]["holdout_episodes"] == 400
+    assert info.holdout is not None and info.holdout["interval"] == "in" and info.holdout["episodes"] == 400
+    assert len({s["seed"] for s in seen}) == len(seen)  # every holdout on episodes of its own
+    assert info.holdout["seed"] == seen[-1]["seed"] and info.in_window

@@ -88,6 +88,7 @@ class BankEntry:
             "recipe_matches": self.fingerprint_matches,
             "snapshot_steps": self.snapshot_steps,
             "recheck": None if i is None else i.recheck,
+            "holdout": None if i is None else i.holdout,
         }
 
 

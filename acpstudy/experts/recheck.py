@@ -9,6 +9,11 @@ accepted actor once more, on ``episodes`` episodes from a seed stream of its own
 it finds in the expert's record (``recheck`` in ``meta.json``): the mean, its standard error, a
 95% interval of the normalised return, and whether the new mean lies in the window. The actor
 file is not touched, so the expert's sha256 and the studies that used it stay valid.
+
+Training does the same before it accepts (its ``holdout``, :func:`score_fresh`): a confirmation
+in the window is scored once more on 400 episodes from a stream of their own, of a fixed count
+(the confirmation stops pooling as soon as its mean is in, which favours landing), and an actor
+whose 95% interval there lies wholly outside the window is not accepted.
 """
 
 from __future__ import annotations
@@ -26,15 +31,44 @@ from ..errors import ExpertError
 from ..fileio import replacing
 from .record import META_FILE
 
-__all__ = ["recheck_expert"]
+__all__ = ["recheck_expert", "score_fresh"]
+
+
+def score_fresh(act: Callable[..., Any], env_id: str, window: dict[str, float], *, episodes: int, batch: int,
+                seed: int, flatten: bool, progress: Callable[[int, float], None] | None = None) -> dict[str, Any]:
+    """``act`` scored on ``episodes`` fresh deterministic episodes (``batch`` at a time) against
+    ``window`` (``baseline``, ``target``, ``low``, ``high``): mean, standard error, the normalised
+    return with a 95% interval, whether the mean lies in the window and where the interval lies
+    (``interval``: "in" when it overlaps the window, else "below" or "above")."""
+    from ..evaluation import VectorEvaluator
+    from ..provenance import git_revision
+
+    returns: list[float] = []
+    started = time.perf_counter()
+    with VectorEvaluator(env_id, n_episodes=min(batch, episodes), seed=seed, flatten=flatten) as evaluator:
+        while len(returns) < episodes:
+            returns.extend(evaluator.evaluate(act).returns)
+            if progress is not None:
+                progress(min(len(returns), episodes), float(np.mean(returns)))
+    r = np.asarray(returns[:episodes])
+    mean, se = float(r.mean()), float(r.std(ddof=1) / math.sqrt(len(r)))
+    span = window["target"] - window["baseline"]
+    norm = (mean - window["baseline"]) / span
+    lo, hi = mean - 1.96 * se, mean + 1.96 * se
+    return {
+        "episodes": len(r), "seed": seed, "return": mean, "std": float(r.std()), "se": se, "normalised": norm,
+        "normalised_se": se / span, "normalised_95": [norm - 1.96 * se / span, norm + 1.96 * se / span],
+        "in_window": bool(window["low"] <= mean <= window["high"]),
+        "interval": "below" if hi < window["low"] else "above" if lo > window["high"] else "in",
+        "seconds": round(time.perf_counter() - started, 1), "git_revision": git_revision(),
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
 
 
 def recheck_expert(env_id: str, bank: Path, *, episodes: int = 400, batch: int = 50, seed: int | None = None,
                    progress: Callable[[int, float], None] | None = None) -> dict[str, Any]:
     """Score the bank's expert for ``env_id`` on ``episodes`` fresh deterministic episodes (``batch``
     at a time), store the result as ``recheck`` in its record, and return it."""
-    from ..evaluation import VectorEvaluator
-    from ..provenance import git_revision
     from ..seeding import stage_seed
     from ..tasks import get_task
     from .loading import load_expert
@@ -56,24 +90,8 @@ def recheck_expert(env_id: str, bank: Path, *, episodes: int = 400, batch: int =
     check_hash(folder / ACTOR_FILE, meta)
     expert = load_expert(folder / ACTOR_FILE, get_task(env_id))
     seed = stage_seed(int(meta.get("seed") or 0), "expert-recheck") if seed is None else seed
-    returns: list[float] = []
-    started = time.perf_counter()
-    with VectorEvaluator(env_id, n_episodes=min(batch, episodes), seed=seed, flatten=False) as evaluator:
-        while len(returns) < episodes:
-            returns.extend(evaluator.evaluate(expert.act).returns)
-            if progress is not None:
-                progress(min(len(returns), episodes), float(np.mean(returns)))
-    r = np.asarray(returns[:episodes])
-    mean, se = float(r.mean()), float(r.std(ddof=1) / math.sqrt(len(r)))
-    span = window["target"] - window["baseline"]
-    norm = (mean - window["baseline"]) / span
-    result = {
-        "episodes": len(r), "seed": seed, "return": mean, "std": float(r.std()), "se": se, "normalised": norm,
-        "normalised_se": se / span, "normalised_95": [norm - 1.96 * se / span, norm + 1.96 * se / span],
-        "in_window": bool(window["low"] <= mean <= window["high"]),
-        "seconds": round(time.perf_counter() - started, 1), "git_revision": git_revision(),
-        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }
+    result = score_fresh(expert.act, env_id, window, episodes=episodes, batch=batch, seed=seed, flatten=False,
+                         progress=progress)
     with replacing(meta_file) as tmp:  # the record is replaced whole or not at all
         tmp.write_text(json.dumps({**meta, "recheck": result}, indent=1))
     return result

@@ -84,6 +84,8 @@ class ExpertInfo:
     torch_threads: int | None = None
     versions: dict[str, str] = field(default_factory=dict)
     recheck: dict[str, Any] | None = None  #: a later score on episodes training never saw (:mod:`.recheck`)
+    #: the accepted actor on the holdout episodes that decided its acceptance (since 2026-12-18)
+    holdout: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -107,7 +107,7 @@ def train_expert(
         training_steps=outcome.steps, spent_steps=outcome.spent, overshoots=outcome.overshoots,
         resumed_from=outcome.resumed_from, reached=True, wall_seconds=outcome.wall_seconds, hyperparams=r.source,
         fingerprint=fingerprint, history=outcome.history, torch_threads=training_threads(),
-        versions=dict(package_versions()),
+        versions=dict(package_versions()), holdout=outcome.holdout,
     )
     return Expert(outcome.actor, info, model=outcome.model)
 

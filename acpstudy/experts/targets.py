@@ -35,9 +35,10 @@ from ..discrete import middle_action
 from ..errors import ConfigError
 from ..evaluation import Evaluation, VectorEvaluator
 from ..tasks import TaskSpec
+from .recipe import Recipe
 
-__all__ = ["ExpertWindow", "centre_return", "confirm", "expert_target", "expert_window", "near_window",
-           "random_return", "screen_threshold", "trivial_return"]
+__all__ = ["ExpertWindow", "SearchSettings", "centre_return", "confirm", "expert_target", "expert_window",
+           "near_window", "random_return", "screen_threshold", "trivial_return"]
 
 
 def random_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
@@ -184,3 +185,36 @@ def near_window(quick: Evaluation, window: ExpertWindow) -> bool:
     """The quick evaluation's mean ± one standard error overlaps the window."""
     half = quick.std / math.sqrt(max(len(quick.returns), 1))
     return quick.mean + half >= window.low and quick.mean - half <= window.high
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """How densely to evaluate and how often to write a disk snapshot."""
+
+    eval_every: int  #: steps between evaluations far below the window
+    eval_near: int  #: ... within ``near`` of it
+    eval_min: int  #: the densest, after jumps past the window
+    near: float = 0.2  #: normalised distance below c that counts as near
+    eval_episodes: int = 30
+    final_episodes: int = 100
+    #: a confirmation in the window is checked once more on this many fresh episodes (0: not)
+    holdout_episodes: int = 400
+    confirm_max: int = 400  #: fresh episodes one confirmation pools at most
+    snapshot_every: int = 25_000  #: path steps between disk snapshots (also every 10 minutes)
+    snapshot_seconds: float = 600.0
+    spend_factor: float = 3.0  #: give up after this many budgets of steps spent
+
+    @classmethod
+    def for_recipe(cls, recipe: Recipe, *, rollout: int, eval_every: int | None, eval_episodes: int,
+                   final_episodes: int, snapshot_every: int | None, holdout_episodes: int = 400) -> SearchSettings:
+        if recipe.off_policy:
+            base, near, low = eval_every or 2000, min(eval_every or 1000, 1000), 250
+        else:
+            # far below: every 4th update, at least 2,048 steps (30 evaluation episodes of 1,000
+            # steps cost 15x an update of 2,048: Ant's expert trained at 70 steps/s evaluating each)
+            base, near, low = eval_every or max(4 * rollout, 2048), rollout, rollout
+        return cls(
+            eval_every=base, eval_near=min(near, base), eval_min=min(low, near, base), eval_episodes=eval_episodes,
+            final_episodes=final_episodes, holdout_episodes=holdout_episodes,
+            snapshot_every=snapshot_every or max(5_000, min(25_000, recipe.budget // 20)),
+        )

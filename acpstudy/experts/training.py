@@ -11,7 +11,10 @@ point where SB3 and SBX models hold no half-done work:
   (noisy tasks: Ant's 30-episode mean has an error of 110 against a window 34 wide): confirm on
   ``final_episodes`` (100) fresh episodes, pooled with 100 more while the pooled mean is outside
   the window but within two standard errors of it, up to ``confirm_max`` episodes
-  (:func:`.targets.confirm`); pooled mean in the window: stop, that actor is the expert;
+  (:func:`.targets.confirm`); pooled mean in the window: a holdout of ``holdout_episodes`` (400)
+  more, a fixed count from a seed stream of their own (:func:`.recheck.score_fresh`), and unless
+  the 95% interval of its mean lies wholly outside the window, stop: that actor is the expert
+  (below: train on; above: as a jump past);
 * above it (the confirmation's pooled mean; a quick evaluation more than a standard error above,
   or above at all within ``eval_near`` steps of the last confirmation): step back to
   the last snapshot below and go on with evaluations twice as dense (the random streams are not
@@ -52,44 +55,14 @@ from ..evaluation import Evaluation, VectorEvaluator
 from ..seeding import stage_seed
 from ..tasks import TaskSpec
 from .actor import ActorNet, actor_from_model
+from .recheck import score_fresh
 from .recipe import Recipe, algorithm_class
 from .snapshots import MemorySnapshot, load_snapshot_buffer, read_disk_snapshot, write_disk_snapshot
-from .targets import ExpertWindow, confirm, near_window
+from .targets import ExpertWindow, SearchSettings, confirm, near_window
 
 __all__ = ["SearchSettings", "TrainingOutcome", "train_in_window"]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class SearchSettings:
-    """How densely to evaluate and how often to write a disk snapshot."""
-
-    eval_every: int  #: steps between evaluations far below the window
-    eval_near: int  #: ... within ``near`` of it
-    eval_min: int  #: the densest, after jumps past the window
-    near: float = 0.2  #: normalised distance below c that counts as near
-    eval_episodes: int = 30
-    final_episodes: int = 100
-    confirm_max: int = 400  #: fresh episodes one confirmation pools at most
-    snapshot_every: int = 25_000  #: path steps between disk snapshots (also every 10 minutes)
-    snapshot_seconds: float = 600.0
-    spend_factor: float = 3.0  #: give up after this many budgets of steps spent
-
-    @classmethod
-    def for_recipe(cls, recipe: Recipe, *, rollout: int, eval_every: int | None, eval_episodes: int,
-                   final_episodes: int, snapshot_every: int | None) -> SearchSettings:
-        if recipe.off_policy:
-            base, near, low = eval_every or 2000, min(eval_every or 1000, 1000), 250
-        else:
-            # far below: every 4th update, at least 2,048 steps (30 evaluation episodes of 1,000
-            # steps cost 15x an update of 2,048: Ant's expert trained at 70 steps/s evaluating each)
-            base, near, low = eval_every or max(4 * rollout, 2048), rollout, rollout
-        return cls(
-            eval_every=base, eval_near=min(near, base), eval_min=min(low, near, base), eval_episodes=eval_episodes,
-            final_episodes=final_episodes,
-            snapshot_every=snapshot_every or max(5_000, min(25_000, recipe.budget // 20)),
-        )
 
 
 @dataclass
@@ -104,6 +77,7 @@ class TrainingOutcome:
     wall_seconds: float
     model: Any = field(repr=False, default=None)
     vec_normalize: Any = field(repr=False, default=None)
+    holdout: dict[str, Any] | None = None  #: the accepted actor on the holdout episodes (:func:`.score_fresh`)
 
 
 class _WindowSearch(BaseCallback):
@@ -138,6 +112,7 @@ class _Run:
         self.vec_normalize: Any = None
         self.last_below: MemorySnapshot | None = None
         self.accepted: tuple[ActorNet, Evaluation] | None = None
+        self.holdout: dict[str, Any] | None = None
         self.stop_reason = ""
         self._t0 = time.perf_counter()
         self.wall_before = 0.0
@@ -272,6 +247,11 @@ class _Run:
             entry.update(confirm=round(final.mean, 4), confirm_std=round(final.std, 4),
                          confirm_episodes=len(final.returns), where=where)
             st["next_confirm"] = steps + s.eval_near
+            if where == "in" and s.holdout_episodes:
+                self.holdout = self._holdout(actor)
+                entry.update(holdout=round(self.holdout["return"], 4), holdout_se=round(self.holdout["se"], 4),
+                             holdout_episodes=self.holdout["episodes"], where=self.holdout["interval"])
+                where = self.holdout["interval"]  # "in" unless its 95% interval lies wholly outside
             if where == "in":
                 self.accepted = (actor, final)
                 st["steps"] = steps
@@ -280,6 +260,9 @@ class _Run:
         confirmed = ""
         if "confirm" in entry:
             confirmed = f"; {entry['confirm_episodes']} fresh episodes: {entry['confirm']:.4g}"
+            if "holdout" in entry:
+                h = entry
+                confirmed += f"; {h['holdout_episodes']} holdout: {h['holdout']:.4g} ± {h['holdout_se']:.3g}"
         self._say(f"step {steps:,}: return {quick.mean:.4g} (normalised {x:.3f}; window {self.window.low:.4g}"
                   f"..{self.window.high:.4g}{confirmed}) {where}" + (" - accepted" if self.accepted else ""))
         if self.accepted is not None:
@@ -296,6 +279,13 @@ class _Run:
         interval = s.eval_near if x >= self.window.fraction - s.near or where == "above" else s.eval_every
         interval = max(s.eval_min, interval >> st["refine"])
         st["steps"], st["next_eval"] = steps, steps + interval
+
+    def _holdout(self, actor: Any) -> dict[str, Any]:
+        """A confirmed actor on ``holdout_episodes`` more episodes of a stream of their own (:mod:`.recheck`)."""
+        k = sum(1 for h in self.state["history"] if "holdout" in h)
+        return score_fresh(actor, self.task.env_id, self.window.to_dict(), episodes=self.settings.holdout_episodes,
+                           batch=self.settings.final_episodes, seed=stage_seed(self.seed, f"expert-holdout-{k}"),
+                           flatten=not self.task.goal_conditioned)
 
     def _maybe_write_disk(self, steps: int) -> None:
         if self.snapshot_dir is None:
@@ -387,5 +377,5 @@ def train_in_window(
     return TrainingOutcome(
         actor=actor, final=final, history=st["history"], steps=int(st["steps"]), spent=int(st["spent"]),
         overshoots=int(st["overshoots"]), resumed_from=list(st["resumed_from"]), wall_seconds=run.wall(),
-        model=run.model, vec_normalize=run.vec_normalize,
+        model=run.model, vec_normalize=run.vec_normalize, holdout=run.holdout,
     )
