@@ -72,8 +72,7 @@ def recheck_expert(env_id: str, bank: Path, *, episodes: int = 400, batch: int =
     from ..seeding import stage_seed
     from ..tasks import get_task
     from .loading import load_expert
-    from .record import ACTOR_FILE
-    from .store import check_hash
+    from .record import ACTOR_FILE, check_hash
 
     if episodes < 2 or batch < 1:
         raise ExpertError(f"a recheck needs at least 2 episodes and a batch of 1, got {episodes} and {batch}")

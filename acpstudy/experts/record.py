@@ -3,6 +3,7 @@ and the actor with the record (:class:`Expert`), stored as ``policy.npz`` and ``
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -11,11 +12,11 @@ from typing import Any
 import numpy as np
 
 from ..config import check_fraction, check_positive_int
-from ..errors import ConfigError
+from ..errors import ConfigError, ExpertError
 from .actor import ActorNet
 from .recipe import ALGORITHMS, BACKENDS
 
-__all__ = ["ACTOR_FILE", "META_FILE", "Expert", "ExpertConfig", "ExpertInfo"]
+__all__ = ["ACTOR_FILE", "META_FILE", "Expert", "ExpertConfig", "ExpertInfo", "check_hash"]
 
 ACTOR_FILE = "policy.npz"
 META_FILE = "meta.json"
@@ -117,3 +118,10 @@ class Expert:
         self.info = ExpertInfo.from_dict({**self.info.to_dict(), "file_sha256": digest})
         (directory / META_FILE).write_text(json.dumps(self.info.to_dict(), indent=1))
         return directory / ACTOR_FILE
+
+
+def check_hash(path: Path, meta: dict[str, Any]) -> None:
+    """An expert file must be the one its record (``meta``) hashed: changed or damaged, it is refused."""
+    want = meta.get("file_sha256")
+    if want and hashlib.sha256(path.read_bytes()).hexdigest() != want:
+        raise ExpertError(f"expert file {str(path)!r} does not match the sha256 of its record (changed or damaged)")

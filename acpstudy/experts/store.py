@@ -31,11 +31,11 @@ from ..seeding import torch_threads, training_threads
 from ..tasks import TaskSpec
 from .loading import load_expert
 from .recipe import recipe
-from .record import ACTOR_FILE, META_FILE, Expert, ExpertConfig, ExpertInfo
+from .record import ACTOR_FILE, META_FILE, Expert, ExpertConfig, ExpertInfo, check_hash
 from .targets import ExpertWindow, expert_window, trivial_return
 from .training import SearchSettings, train_in_window
 
-__all__ = ["bank_dir", "check_hash", "expert_fingerprint", "get_expert", "shipped_expert", "train_expert"]
+__all__ = ["bank_dir", "expert_fingerprint", "get_expert", "shipped_expert", "train_expert"]
 
 log = logging.getLogger(__name__)
 
@@ -159,12 +159,6 @@ def _from_bank(task: TaskSpec, fingerprint: str) -> Expert | None:
 def shipped_expert(task: TaskSpec, config: ExpertConfig | None = None) -> Expert | None:
     """The bank's expert for ``(task, config)`` if its recipe fingerprint matches, else None."""
     return _from_bank(task, expert_fingerprint(task, config or ExpertConfig()))
-
-
-def check_hash(path: Path, meta: dict[str, Any]) -> None:
-    want = meta.get("file_sha256")
-    if want and hashlib.sha256(path.read_bytes()).hexdigest() != want:
-        raise ExpertError(f"expert file {str(path)!r} does not match the sha256 of its record (changed or damaged)")
 
 
 def get_expert(
