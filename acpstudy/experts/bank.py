@@ -18,7 +18,7 @@ from typing import Any
 from ..errors import ExpertError
 from ..tasks import DISCRETE_TASKS, PAPER_TASKS, get_task
 from .record import META_FILE, ExpertConfig, ExpertInfo
-from .snapshots import BUFFER_FILE, TAIL_FILE
+from .snapshots import snapshot_buffer_kind
 from .store import bank_dir, expert_fingerprint, save_atomically, train_expert
 
 __all__ = ["BankEntry", "bank_entries", "default_bank", "train_into_bank"]
@@ -115,8 +115,7 @@ def bank_entries(bank: Path | None = None, config: ExpertConfig | None = None) -
         if (snap / "state.json").is_file():
             snapshot_steps = int(json.loads((snap / "state.json").read_text()).get("steps", 0))
             if algo != "ppo":
-                files = ((BUFFER_FILE, "whole"), (TAIL_FILE, "tail"))
-                snapshot_buffer = next((kind for name, kind in files if (snap / name).is_file()), "none")
+                snapshot_buffer = snapshot_buffer_kind(snap)
         matches = False
         if task.target_return is None:
             status = "no target"

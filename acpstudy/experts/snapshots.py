@@ -38,7 +38,8 @@ from ..errors import ExpertError
 from ..fileio import replacing, temp_dir
 
 __all__ = ["BUFFER_FILE", "TAIL_FILE", "BufferTail", "MemorySnapshot", "load_buffer", "load_snapshot_buffer",
-           "read_disk_snapshot", "save_buffer", "write_buffer_tail", "write_disk_snapshot"]
+           "read_disk_snapshot", "save_buffer", "snapshot_buffer_kind", "write_buffer_tail",
+           "write_disk_snapshot"]
 
 BUFFER_FILE, TAIL_FILE = "buffer.npz", "buffer-tail.npz"
 
@@ -279,14 +280,21 @@ def write_buffer_tail(directory: Path, transitions: int) -> BufferTail:
     return BufferTail(len(keep), n, (directory / TAIL_FILE).stat().st_size, src.stat().st_size)
 
 
+_BUFFER_KINDS = {"whole": BUFFER_FILE, "tail": TAIL_FILE}  # in the order a resume prefers them
+
+
+def snapshot_buffer_kind(directory: Path) -> str:
+    """Which replay buffer the snapshot in ``directory`` holds: "whole" (``buffer.npz``), "tail"
+    (``buffer-tail.npz``, the newest transitions only) or "none"."""
+    return next((kind for kind, name in _BUFFER_KINDS.items() if (directory / name).is_file()), "none")
+
+
 def load_snapshot_buffer(buffer: Any, directory: Path) -> str:
-    """Fill ``buffer`` from the snapshot in ``directory``: "whole" (``buffer.npz``), "tail"
-    (``buffer-tail.npz``, the newest transitions only) or "none" (neither is there)."""
-    for name, kind in ((BUFFER_FILE, "whole"), (TAIL_FILE, "tail")):
-        if (directory / name).is_file():
-            load_buffer(buffer, directory / name)
-            return kind
-    return "none"
+    """Fill ``buffer`` from the snapshot in ``directory``; its :func:`snapshot_buffer_kind`."""
+    kind = snapshot_buffer_kind(directory)
+    if kind != "none":
+        load_buffer(buffer, directory / _BUFFER_KINDS[kind])
+    return kind
 
 
 # -- the snapshot folder -----------------------------------------------------------------------
