@@ -27,12 +27,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from expert_speed import _build  # the same models, built the same way (benchmarks/ is on sys.path)
 
-from acpstudy.envs import make_vec_env
-from acpstudy.experts.recipe import algorithm_class, recipe
 from acpstudy.provenance import collect_provenance
 from acpstudy.seeding import torch_threads
-from acpstudy.tasks import get_task
 
 
 def _seconds_per_call(fn: Callable[[], Any], calls: int) -> float:
@@ -65,16 +63,6 @@ def _matmul_rates(m: int, k: int, calls: int) -> dict[str, float]:
         tor = _seconds_per_call(lambda: chain(ta, tb), calls) / 10
     flops = 2.0 * m * k * k
     return {"xla_gflops": flops / xla / 1e9, "torch_gflops": flops / tor / 1e9}
-
-
-def _build(backend: str, warmup: int):
-    task = get_task("Hopper-v5")
-    r = recipe(task, "tqc", backend=backend)
-    venv = make_vec_env("Hopper-v5", n_envs=r.n_envs, seed=0, flatten=True)
-    kwargs = {**r.build_kwargs(task), "learning_starts": warmup}
-    model = algorithm_class("tqc", backend)(r.policy, venv, seed=0, device="cpu", **kwargs)
-    model.learn(warmup + 200)  # random steps, then a few updates (JAX compiles)
-    return model, r
 
 
 def _sbx_update(model: Any) -> tuple[Callable[[], Any], float]:
@@ -129,8 +117,11 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=1000, help="timed training steps per backend")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
-    sbx, r = _build("sbx", args.warmup)
-    sb3, _ = _build("sb3", args.warmup)
+    models = {}
+    for backend in ("sbx", "sb3"):  # expert_speed.py's models: the recipe, learning_starts = the warm-up
+        models[backend], source = _build("Hopper-v5", "tqc", backend, args.warmup)
+        models[backend].learn(args.warmup + 200)  # random steps, then a few updates (JAX compiles)
+    sbx, sb3 = models["sbx"], models["sb3"]
     sbx_update, sbx_flops = _sbx_update(sbx)
     sb3_update, sb3_flops = _sb3_update(sb3)
     rows: dict[str, dict[str, float]] = {}
@@ -143,8 +134,8 @@ def main() -> None:
         print(f"{name}: {flops / 1e6:.0f} MFLOP per update, update {update_s * 1e3:.2f} ms "
               f"({flops / update_s / 1e9:.1f} GFLOP/s), step {step_s * 1e3:.2f} ms", flush=True)
     batch = sbx.batch_size
-    net = r.build_kwargs(get_task("Hopper-v5")).get("policy_kwargs", {}).get("net_arch", [256, 256])
-    width = int(net[0]) if isinstance(net, list) and net else 256
+    net = sbx.policy_kwargs.get("net_arch") or [256, 256]  # the zoo sets none for Hopper: SBX's default
+    width = int(net[0])
     peaks = {"net_shape": {"shape": [batch, width, width], **_matmul_rates(batch, width, 200)},
              "large": {"shape": [1024, 1024, 1024], **_matmul_rates(1024, 1024, 10)}}
     for k, v in peaks.items():
@@ -158,7 +149,7 @@ def main() -> None:
         "what": "SBX vs sb3-contrib TQC on Hopper-v5: FLOPs per gradient step, achieved GFLOP/s, "
                 "the single-thread matmul peak, and the largest SBX/SB3 step ratio it allows",
         "command": f"benchmarks/tqc_roofline.py --warmup {args.warmup} --updates {args.updates} --steps {args.steps}",
-        "hyperparams": r.source, "batch_size": batch, "net_width": width,
+        "hyperparams": source, "batch_size": batch, "net_width": width,
         "backends": rows, "matmul_peaks": peaks, "peak_gflops": peak,
         "measured_step_ratio": rows["sb3"]["step_ms"] / rows["sbx"]["step_ms"],
         "update_ratio": rows["sb3"]["update_ms"] / rows["sbx"]["update_ms"],
