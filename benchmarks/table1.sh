@@ -29,7 +29,9 @@
 # the paper's Table I), NP_BUDGET (default 1000000, the paper's), WORKERS (default 1), SEARCH
 # (1: after the default pass, Optuna searches of ACP and AP in studies <task>-<method>-search, so that each
 # cell holds TRIALS trials with the default pass; default 0),
-# TRIALS (default 8), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy),
+# TRIALS (default 8), MISS_VALUE (how the searches count a seed that misses G_tar: shortfall, the
+# default, ranks misses by how close their best return came, so that a search on a task no
+# configuration reaches still learns; budget: every miss the same; the default pass keeps budget), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy),
 # CHECKPOINTS (mid-seed checkpoints of fine-tuning), NROL_PAPER (1: after the default pass, ACP once
 # more with Table I's n_rol, in a study <task>-acp-nrolpaper; the cell is the better of the two and
 # states its 2 trials), EVAL_SCREEN (K: screened evaluations, --eval-screen K, on the tasks evaluated
@@ -49,6 +51,7 @@ EVAL_CONFIRM=${EVAL_CONFIRM:-}
 WORKERS=${WORKERS:-1}
 SEARCH=${SEARCH:-0}
 TRIALS=${TRIALS:-8}
+MISS_VALUE=${MISS_VALUE:-shortfall}
 SWEEPS=${SWEEPS:-}
 NROL_PAPER=${NROL_PAPER:-0}
 BIN=${BIN:-.venv/bin}
@@ -143,7 +146,7 @@ done
 # search is a study of its own, <task>-<method>-search, beside the default pass's: TRIALS - 1
 # sampled trials (the default pass is the cell's first), TPE with the median pruner; the export
 # takes the better of the two and counts the trials of both.
-SEARCH_FLAGS=(--no-default-trial --sampler tpe --pruner median)
+SEARCH_FLAGS=(--no-default-trial --sampler tpe --pruner median --miss-value "$MISS_VALUE")
 for task in $TASKS; do
   [[ " $shipped " == *" $task "* ]] || continue
   study "$task" acp "$((TRIALS - 1))" "$BUDGET" 3 --study "$task-acp-search" "${SEARCH_FLAGS[@]}" \

@@ -8,7 +8,9 @@ import pytest
 
 from acpstudy.errors import ConfigError
 from acpstudy.experts import Expert
+from acpstudy.finetune import CurvePoint
 from acpstudy.objectives import (
+    VALUE_RULE,
     Dimension,
     Objective,
     penalised_n_tot,
@@ -17,7 +19,7 @@ from acpstudy.objectives import (
     search_space,
     trial_step,
 )
-from acpstudy.objectives.objective import seed_result
+from acpstudy.objectives.objective import Shortfall, seed_result, seed_value, value_rule
 from acpstudy.pipelines import PipelineResult
 from acpstudy.records import SeedResult
 from acpstudy.tasks import TaskSpec
@@ -116,6 +118,22 @@ def test_a_seed_that_misses_the_target_counts_the_budget(ip_task: TaskSpec, ip_e
     assert min(t.intermediate_values) == 0 and max(t.intermediate_values) == trial_step(1, 512, 512)
 
 
+def test_a_trial_under_the_shortfall_rule_adds_each_miss_s_shortfall(ip_task: TaskSpec, ip_expert: Expert,
+                                                                     cache_dir: Path) -> None:
+    """A real AP trial: G_tar 2,000 lies out of reach (at most 1,000 steps of reward 1)."""
+    far = ip_task.with_overrides(target_return=2000.0)
+    objective = _objective(far, ip_expert, cache_dir)
+    objective.shortfall = Shortfall(target=2000.0, r0=10.0)
+    study = optuna.create_study()
+    study.optimize(objective, n_trials=1)
+    t = study.trials[0]
+    assert t.state == optuna.trial.TrialState.COMPLETE and t.user_attrs["n_reached"] == 0
+    shares = [512 * (2000.0 - max(c["mean"])) / 1990.0 for c in t.user_attrs["curves"]]  # means stored to 4 places
+    assert [s["value"] for s in t.user_attrs["per_seed"]] == pytest.approx([300 + 512 + x for x in shares], abs=1)
+    assert t.value == pytest.approx(300 + 512 + sum(shares) / 2, abs=1) and t.value > 300 + 512 + 200
+    assert "G_tar 2000, R_0 10" in t.user_attrs["value_rule"]
+
+
 def test_pruned_is_not_failed_and_failures_say_why(ip_task: TaskSpec, ip_expert: Expert, cache_dir: Path) -> None:
     class AlwaysPrune(optuna.pruners.BasePruner):
         def prune(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> bool:
@@ -168,6 +186,34 @@ def test_a_hit_past_the_budget_is_a_miss_and_the_value_is_monotone_in_steps() ->
     assert hits == sorted(hits)
     # the report of an overshooting evaluation stays within its seed's steps
     assert trial_step(0, 10_240, budget) == budget < trial_step(1, 0, budget)
+
+
+def _curve(*means: float) -> tuple[CurvePoint, ...]:
+    return tuple(CurvePoint(steps=1000 * i, mean=m, std=0.0) for i, m in enumerate(means))
+
+
+def test_the_shortfall_rule_ranks_misses_by_how_close_they_came_and_leaves_hits_alone() -> None:
+    """Under the budget rule every miss of a trial counts the same, so a search on a task that no
+    configuration reaches learns nothing; the shortfall rule ranks misses by their best return."""
+    import dataclasses
+
+    budget, rule = 10_000, Shortfall(target=950.0, r0=50.0)
+    miss = lambda *means: dataclasses.replace(_result(budget, False), curve=_curve(*means))  # noqa: E731
+    # best return 860 (a tenth of the way short) beats best 500 (half way), whatever came after it
+    close, far = seed_value(miss(100.0, 860.0, 300.0), budget, rule), seed_value(miss(500.0, 400.0), budget, rule)
+    assert close == 100 + budget + 1000 and far == 100 + budget + 5000 and close < far
+    assert seed_value(miss(0.0), budget, rule) == seed_value(miss(), budget, rule) == 100 + 2 * budget  # capped
+    # hits count n_tot as before; every miss still counts at least every hit
+    hits = [seed_value(_result(n, True), budget, rule) for n in range(0, budget + 1, 500)]
+    assert hits == [penalised_n_tot(_result(n, True), budget) for n in range(0, budget + 1, 500)]
+    assert max(hits) <= min(close, far, penalised_n_tot(miss(949.0), budget))
+    # PPO's last rollout past the budget reached G_tar: a miss, with no shortfall to add
+    late = dataclasses.replace(_result(budget + 240, True), curve=_curve(100.0, 960.0))
+    assert seed_value(late, budget, rule) == penalised_n_tot(late, budget)
+    assert seed_value(miss(860.0), budget) == penalised_n_tot(miss(860.0), budget)  # the budget rule: unchanged
+    record = seed_result(miss(860.0), budget, rule)
+    assert record.value == close and record.reached is False
+    assert "R_0 50" in value_rule(rule) and value_rule(None) == VALUE_RULE
 
 
 def test_the_seed_record_keeps_the_critics_held_out_fit() -> None:

@@ -38,7 +38,7 @@ from ..tasks import TaskSpec
 from .recipe import Recipe
 
 __all__ = ["ExpertWindow", "SearchSettings", "centre_return", "confirm", "expert_target", "expert_window",
-           "near_window", "random_return", "screen_threshold", "trivial_return"]
+           "near_window", "random_return", "screen_threshold", "task_trivial_return", "trivial_return"]
 
 
 def random_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
@@ -149,7 +149,7 @@ def screen_threshold(task: TaskSpec, eval_config: EvalConfig) -> float:
     evaluation in full) without a screen or where G_tar does not lie above R_0."""
     if not eval_config.screen or task.target_return is None:
         return -math.inf
-    r0 = _trivial_return(task)
+    r0 = task_trivial_return(task)
     target = float(task.target_return)
     if not target > r0:
         return -math.inf
@@ -157,8 +157,9 @@ def screen_threshold(task: TaskSpec, eval_config: EvalConfig) -> float:
 
 
 @functools.cache
-def _trivial_return(task: TaskSpec) -> float:
-    """:func:`trivial_return` (60 episodes), once per task and process."""
+def task_trivial_return(task: TaskSpec) -> float:
+    """:func:`trivial_return` (30 episodes, seed 0), once per task and process: the ``R_0`` of the
+    evaluation screen and of the shortfall value of a missed seed (``StudySpec.miss_value``)."""
     return trivial_return(task)
 
 

@@ -8,6 +8,14 @@ collects whole rollouts, so its last one can overshoot the budget, and a hit the
 more steps than a miss (10,240 against 10,000); it counts as a miss, so that the value never
 falls as a seed needs more steps.
 
+Misses ranked by shortfall (``miss_value="shortfall"``, a study option): under the rule above every
+missed seed of a trial counts the same, so on a task where no configuration reaches ``G_tar`` within
+the budget a sampler sees equal values and learns nothing. The shortfall rule adds to a miss
+``budget * f``, ``f = (G_tar - best) / (G_tar - R_0)`` clipped to [0, 1], where ``best`` is the
+seed's best evaluated mean return (the statistic a crossing of ``G_tar`` is judged by) and ``R_0``
+the task's trivial return (:func:`acpstudy.experts.targets.task_trivial_return`). A miss that came
+closer scores lower; every miss still scores at least every hit, so hits rank exactly as before.
+
 Pruning: after every evaluation the objective reports the return shortfall ``G_tar - mean
 return`` (lower is better, like the objective) at step ``seed_index * (budget + 1) + training
 steps``, so that each seed of a trial is compared with the same seed of other trials. Optuna's
@@ -18,6 +26,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import statistics
 import tempfile
 import time
@@ -39,7 +48,8 @@ from ..records import SeedCurve, SeedResult, TrialRecord
 from ..tasks import TaskSpec
 from .spaces import SearchSpace
 
-__all__ = ["RESULT_ATTRS", "RESUMED_ATTR", "Objective", "penalised_n_tot", "reached_within_budget", "trial_step"]
+__all__ = ["MISS_VALUES", "RESULT_ATTRS", "RESUMED_ATTR", "Objective", "Shortfall", "penalised_n_tot",
+           "reached_within_budget", "seed_value", "trial_step", "value_rule"]
 
 log = logging.getLogger(__name__)
 progress_log = logging.getLogger("acpstudy.progress")
@@ -48,6 +58,33 @@ PROGRESS_EVERY = 120.0
 
 VALUE_RULE = ("mean over seeds of n_tot; a seed that misses G_tar within the budget (n_fro + n_fine <= budget) "
               "counts as n_exp + n_rol + budget")
+#: How a missed seed counts: ``budget`` (:data:`VALUE_RULE`, the default) or ``shortfall``
+#: (:class:`Shortfall`: plus ``budget`` times how far its best return stayed below G_tar).
+MISS_VALUES = ("budget", "shortfall")
+
+
+@dataclass(frozen=True)
+class Shortfall:
+    """The scale of the shortfall rule: a miss adds ``budget * (target - best) / (target - r0)``,
+    the fraction clipped to [0, 1] (``target <= r0``: 0 for a best at or above the target, else 1)."""
+
+    target: float  #: G_tar
+    r0: float  #: the task's trivial return R_0
+
+    def fraction(self, best: float) -> float:
+        if math.isnan(best):
+            return 1.0
+        if not self.target > self.r0:
+            return 0.0 if best >= self.target else 1.0
+        return min(1.0, max(0.0, (self.target - best) / (self.target - self.r0)))
+
+
+def value_rule(shortfall: Shortfall | None = None) -> str:
+    """The value rule's text, as each trial records it (``value_rule``)."""
+    if shortfall is None:
+        return VALUE_RULE
+    return (f"{VALUE_RULE}, plus budget * (G_tar - best) / (G_tar - R_0) clipped to [0, 1] (best: the seed's best "
+            f"evaluated mean return; G_tar {shortfall.target:.6g}, R_0 {shortfall.r0:.6g})")
 
 #: The user attributes a run of the objective writes on its trial (a retry starts without them).
 RESULT_ATTRS = frozenset({
@@ -90,7 +127,21 @@ def resolve_tau(params: dict[str, Any], task: TaskSpec, space: SearchSpace) -> d
     return {**params, "tau": fraction * task.r_max / (1.0 - gamma), "tau_fraction": fraction}
 
 
-def seed_result(r: PipelineResult, budget: int) -> SeedResult:
+def best_return(r: PipelineResult) -> float:
+    """The seed's best evaluated mean return over fine-tuning (NaN: no evaluation)."""
+    return max((p.mean for p in r.curve), default=math.nan)
+
+
+def seed_value(r: PipelineResult, budget: int, shortfall: Shortfall | None = None) -> int:
+    """The objective's value of one seed: :func:`penalised_n_tot`, a miss plus its shortfall's
+    share of the budget under the shortfall rule."""
+    value = penalised_n_tot(r, budget)
+    if shortfall is None or reached_within_budget(r, budget):
+        return value
+    return value + round(budget * shortfall.fraction(best_return(r)))
+
+
+def seed_result(r: PipelineResult, budget: int, shortfall: Shortfall | None = None) -> SeedResult:
     """The record of one seed's pipeline result under the study's budget (the value rule)."""
     return SeedResult(
         seed=r.seed,
@@ -99,7 +150,7 @@ def seed_result(r: PipelineResult, budget: int) -> SeedResult:
         n_fro=r.n_fro,
         n_fine=r.n_fine,
         n_tot=r.n_tot,
-        value=penalised_n_tot(r, budget),
+        value=seed_value(r, budget, shortfall),
         reached=reached_within_budget(r, budget),
         reached_after_budget=r.reached and not reached_within_budget(r, budget),
         final_return=r.final_return,
@@ -139,6 +190,7 @@ class Objective:
     worker: str = ""  #: recorded on each trial: which worker ran it (host:pid:index)
     checkpoints: Path | None = None  #: mid-seed checkpoints of fine-tuning (None: none)
     checkpoint_every: float = CHECKPOINT_EVERY  #: seconds between two checkpoints of a seed
+    shortfall: Shortfall | None = None  #: rank misses by their shortfall (None: every miss counts the budget)
 
     def config_for(self, params: dict[str, Any], seed: int) -> PipelineConfig:
         variant = get_method(self.method)
@@ -171,7 +223,7 @@ class Objective:
                 if i < len(per_seed):
                     continue
                 result = self._run_seed(trial, replace(config, seed=seed), i)
-                per_seed.append(seed_result(result, self.budget))
+                per_seed.append(seed_result(result, self.budget, self.shortfall))
                 curves.append(seed_curve(result))
                 self._record(trial, per_seed, curves, start)
         except optuna.TrialPruned:
@@ -269,6 +321,6 @@ class Objective:
     ) -> None:
         """Per-seed breakdown and summary as user attributes (after every seed, so partial
         results survive pruning and failures)."""
-        record = TrialRecord(tuple(per_seed), tuple(curves), time.perf_counter() - start, VALUE_RULE)
+        record = TrialRecord(tuple(per_seed), tuple(curves), time.perf_counter() - start, value_rule(self.shortfall))
         for key, value in record.user_attrs().items():
             trial.set_user_attr(key, value)

@@ -12,6 +12,7 @@ from ..checkpoints import CHECKPOINT_EVERY
 from ..cli_args import Parser, add_pipeline_arguments, non_negative_int, pipeline_params, positive_int, quiet_optuna
 from ..errors import ConfigError
 from ..methods import METHODS
+from ..objectives import MISS_VALUES
 from ..storage import StorageOptions
 from .definition import SWEEPS, merge_settings, read_config, study_name, study_spec
 
@@ -61,6 +62,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "sampler": args.sampler,
         "pruner": args.pruner,
         "default_trial": False if getattr(args, "no_default_trial", False) else None,
+        "miss_value": getattr(args, "miss_value", None),
     }
     settings = merge_settings(read_config(getattr(args, "config", None)), flags)
     args._settings = settings
@@ -264,6 +266,12 @@ def _add_spec_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
         "--no-default-trial",
         action="store_true",
         help="do not start the search with the default configuration (zoo hyperparameters, Table I's n_exp)",
+    )
+    p.add_argument(
+        "--miss-value",
+        choices=MISS_VALUES,
+        help="how a seed that misses G_tar counts: budget (n_exp + n_rol + budget, the default) or shortfall "
+        "(plus budget * (G_tar - best return) / (G_tar - R_0), so a search where no seed reaches can rank them)",
     )
     p.add_argument("--seeds", type=positive_int, help="seeds per trial (default: 3, as in the paper)")
     p.add_argument("--seed-base", type=int, help="first seed (default: 0)")

@@ -26,6 +26,7 @@ __all__ = ["CONFIG_KEYS", "SWEEPS", "Sweep", "merge_settings", "read_config", "s
 CONFIG_KEYS = frozenset({
     "task", "method", "study", "storage", "artifacts", "sampler", "pruner", "sampler_options", "pruner_options",
     "seeds", "seed_base", "budget", "target", "r_max", "fix", "range", "grid", "search", "expert", "default_trial",
+    "miss_value",
 })
 #: Settings that are mappings: merged key by key, the later settings winning.
 _MAPPINGS = ("fix", "range", "grid")
@@ -138,4 +139,5 @@ def study_spec(
         expert=ExpertConfig(**expert),
         purpose="sweep" if over is not None else "tune",
         default_trial=bool(settings.get("default_trial", True)),
+        miss_value=str(settings.get("miss_value") or "budget"),
     )

@@ -19,7 +19,7 @@ from ..config import EvalConfig, check_positive_int
 from ..errors import ConfigError
 from ..experts import ExpertConfig
 from ..methods import get_method
-from ..objectives import SearchSpace
+from ..objectives import MISS_VALUES, SearchSpace, Shortfall
 from ..tasks import TaskSpec, get_task
 from .names import DEMOS_ATTR, EXPERT_ATTR, METRIC_NAMES, SPEC_ATTR
 
@@ -63,6 +63,9 @@ class StudySpec:
     direction: str = "minimize"
     purpose: str = "tune"  #: "tune", "sweep" or "reeval" (re-evaluation of a best trial)
     default_trial: bool = True  #: the first trial is the default configuration (grid samplers: never)
+    #: how a seed that misses G_tar counts: "budget" (n_exp + n_rol + budget) or "shortfall" (plus
+    #: budget times its best return's shortfall, so that a search can rank misses; objectives.Shortfall)
+    miss_value: str = "budget"
 
     def __post_init__(self) -> None:
         get_method(self.method)  # validates
@@ -73,6 +76,8 @@ class StudySpec:
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or any(s < 0 for s in self.seeds):
             raise ConfigError(f"seeds must be distinct non-negative integers, got {list(self.seeds)}")
         check_positive_int("budget", self.budget)
+        if self.miss_value not in MISS_VALUES:
+            raise ConfigError(f"unknown miss value {self.miss_value!r}; choose one of {', '.join(MISS_VALUES)}")
         if self.direction != "minimize":
             raise ConfigError(f"acpstudy studies minimise n_tot; direction {self.direction!r} is not supported")
         if self.sampler == "grid":
@@ -113,6 +118,18 @@ class StudySpec:
 
     def task_spec(self) -> TaskSpec:
         return get_task(self.task, target_return=self.target, r_max=self.r_max)
+
+    def shortfall(self) -> Shortfall | None:
+        """The shortfall rule's scale (G_tar and the task's trivial return R_0, measured once per
+        process), or None under the budget rule."""
+        if self.miss_value != "shortfall":
+            return None
+        from ..experts.targets import task_trivial_return
+
+        task = self.task_spec()
+        if task.target_return is None:
+            raise ConfigError(f"task {self.task}: the shortfall miss value needs G_tar; give --target")
+        return Shortfall(target=float(task.target_return), r0=task_trivial_return(task))
 
     @property
     def expert_config(self) -> ExpertConfig:

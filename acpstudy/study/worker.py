@@ -148,6 +148,7 @@ def run_worker(
         worker=f"{platform.node()}:{os.getpid()}:{worker_index}",
         checkpoints=_checkpoint_root(checkpoints, location, cache, study.study_name) if checkpoint_every else None,
         checkpoint_every=float(checkpoint_every),
+        shortfall=spec.shortfall(),
     )
     ran = 0
     current: list[int] = []  # the number of the trial this worker runs (or last ran)
@@ -233,6 +234,6 @@ def _log_trial(worker_index: int, trial: FrozenTrial) -> None:
     )
     attrs = trial.user_attrs
     reached = f"{attrs.get('n_reached', 0)}/{len(attrs.get('seeds', []))} seeds reached"
-    value = f"n_tot {trial.value:,.0f}" if trial.value is not None else attrs.get("failure", "")
+    value = f"value {trial.value:,.0f}" if trial.value is not None else attrs.get("failure", "")
     progress_log.info("worker %d: trial %d %s %s (%s) in %.0f s", worker_index, trial.number, trial.state.name, value,
                       reached, secs)

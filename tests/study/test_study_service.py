@@ -12,6 +12,7 @@ import pytest
 
 from acpstudy.cli import main
 from acpstudy.errors import ConfigError
+from acpstudy.objectives import Shortfall
 from acpstudy.study import SPEC_ATTR, StudySpec, create_study, run_worker, study_status
 from acpstudy.study.names import EXPERT_ATTR
 
@@ -455,3 +456,31 @@ def test_a_study_resumed_without_its_artifact_folder_uses_the_same_shipped_exper
     with pytest.raises(ExpertError, match="is missing from the artifact store and no shipped expert") as err:
         ensure_expert(study, spec, cache_dir=fresh_cache)
     assert "\n" not in str(err.value)
+
+
+# -- misses ranked by shortfall ------------------------------------------------------------------
+
+
+def test_a_shortfall_study_stores_its_rule_and_older_studies_keep_the_budget_rule(
+        capsys: pytest.CaptureFixture[str], tmp_path: Path, quick_spec) -> None:
+    from acpstudy.experts.targets import task_trivial_return
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    assert main(["study", "create", "--study", "short", "--task", "InvertedPendulum-v5", "--method", "ap",
+                 "--storage", url, "--defer-expert", "--miss-value", "shortfall"]) == 0
+    spec = StudySpec.from_dict(optuna.load_study(study_name="short", storage=url).user_attrs[SPEC_ATTR])
+    assert spec.miss_value == "shortfall"
+    task = spec.task_spec()
+    assert spec.shortfall() == Shortfall(target=task.target_return, r0=task_trivial_return(task))  # what workers use
+    # a study stored before the option existed reads as the budget rule, and nothing differs
+    stored = replace(spec, miss_value="budget").to_dict()
+    del stored["miss_value"]
+    old = StudySpec.from_dict(stored)
+    assert old.miss_value == "budget" and old.shortfall() is None
+    assert not old.differences(replace(spec, miss_value="budget"))
+    assert [k for k, _ in old.differences(spec)] == ["miss_value"]  # what a value means cannot change
+    err = _cli_error(capsys, ["study", "create", "--task", "InvertedPendulum-v5", "--storage", url,
+                              "--defer-expert", "--miss-value", "nearest"])
+    assert "--miss-value" in err and "nearest" in err
+    with pytest.raises(ConfigError, match="unknown miss value 'nearest'"):
+        replace(quick_spec(), miss_value="nearest")
