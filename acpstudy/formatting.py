@@ -88,7 +88,8 @@ def format_status(status: Any) -> str:
     lines = [
         f"study {status.name}: {status.method.upper()} on {status.task} ({status.storage})",
         f"trials: {counts or 'none'}",
-        f"sampler {status.sampler}, pruner {status.pruner}, seeds {status.seeds}, budget {status.budget:,}",
+        f"sampler {status.sampler}, pruner {status.pruner}, seeds {status.seeds}, budget {status.budget:,}"
+        + (", misses ranked by their shortfall" if status.miss_value == "shortfall" else ""),
     ]
     if status.mean_trial_seconds is not None:
         lines.append(f"time per complete trial: {status.mean_trial_seconds:.1f} s")
@@ -99,7 +100,7 @@ def format_status(status: Any) -> str:
         return "\n".join(lines)
     b = status.best
     lines.append(
-        f"best: trial {b['number']}, mean n_tot {b['value']:,.0f} "
+        f"best: trial {b['number']}, {'value' if status.miss_value == 'shortfall' else 'mean n_tot'} {b['value']:,.0f} "
         f"({'all seeds reached' if b['reached'] else 'not all seeds reached'})"
     )
     rows = [

@@ -56,6 +56,7 @@ class StudyStatus:
     pruner: str
     seeds: list[int]
     budget: int
+    miss_value: str = "budget"  #: how a missed seed counts (StudySpec.miss_value)
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -102,6 +103,7 @@ def study_status(study_name: str, storage_url: str | None = None) -> StudyStatus
         pruner=str(spec.get("pruner", "none")),
         seeds=list(spec.get("seeds", [])),
         budget=int(spec.get("budget", 0)),
+        miss_value=str(spec.get("miss_value", "budget")),
     )
 
 

@@ -470,6 +470,9 @@ def test_a_shortfall_study_stores_its_rule_and_older_studies_keep_the_budget_rul
                  "--storage", url, "--defer-expert", "--miss-value", "shortfall"]) == 0
     spec = StudySpec.from_dict(optuna.load_study(study_name="short", storage=url).user_attrs[SPEC_ATTR])
     assert spec.miss_value == "shortfall"
+    capsys.readouterr()
+    assert main(["study", "status", "--study", "short", "--storage", url]) == 0
+    assert "misses ranked by their shortfall" in capsys.readouterr().out
     task = spec.task_spec()
     assert spec.shortfall() == Shortfall(target=task.target_return, r0=task_trivial_return(task))  # what workers use
     # a study stored before the option existed reads as the budget rule, and nothing differs
