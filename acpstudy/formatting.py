@@ -85,11 +85,12 @@ def _expert_note(r: PipelineResult) -> str:
 def format_status(status: Any) -> str:
     """``acpstudy study status``: trials by state, the best trial and its step breakdown."""
     counts = ", ".join(f"{n.lower()} {c}" for n, c in status.counts.items() if c)
+    shortfall = status.miss_value == "shortfall"  # a missed seed's value is then not its n_tot
     lines = [
         f"study {status.name}: {status.method.upper()} on {status.task} ({status.storage})",
         f"trials: {counts or 'none'}",
         f"sampler {status.sampler}, pruner {status.pruner}, seeds {status.seeds}, budget {status.budget:,}"
-        + (", misses ranked by their shortfall" if status.miss_value == "shortfall" else ""),
+        + (", misses ranked by their shortfall" if shortfall else ""),
     ]
     if status.mean_trial_seconds is not None:
         lines.append(f"time per complete trial: {status.mean_trial_seconds:.1f} s")
@@ -100,7 +101,7 @@ def format_status(status: Any) -> str:
         return "\n".join(lines)
     b = status.best
     lines.append(
-        f"best: trial {b['number']}, {'value' if status.miss_value == 'shortfall' else 'mean n_tot'} {b['value']:,.0f} "
+        f"best: trial {b['number']}, {'value' if shortfall else 'mean n_tot'} {b['value']:,.0f} "
         f"({'all seeds reached' if b['reached'] else 'not all seeds reached'})"
     )
     rows = [
