@@ -39,8 +39,8 @@ def main() -> None:
             if r is None:
                 continue
             reached = r.n_reached
-            row[m] = {"penalised_mean": r.mean("value"), "reached": reached, "seeds": r.seeds,
-                      "reevaluated": r.reevaluated, "values": r.values("value")}
+            row[m] = {"penalised_mean": r.penalised_mean(), "reached": reached, "seeds": r.seeds,
+                      "reevaluated": r.reevaluated, "values": r.penalised()}
         acp = row.get("acp")
         for other in ("np", "ap", "pirl"):
             if acp and other in row:

@@ -54,6 +54,7 @@ class StudyInfo:
     purpose: str
     grid: dict[str, list[Any]]  #: the gridded (categorical) dimensions: name -> values
     target: float | None  #: G_tar the study ran to (the stored task's, or the user's)
+    budget: int | None = None  #: fine-tuning steps per seed (None: a definition without one)
 
     @classmethod
     def read(cls, spec: Any, task: Any) -> StudyInfo:
@@ -67,7 +68,9 @@ class StudyInfo:
         target = spec.get("target")
         if target is None and isinstance(task, dict):
             target = task.get("target_return")
-        return cls(spec["task"], spec["method"], spec["purpose"], grid, None if target is None else float(target))
+        budget = spec.get("budget")
+        return cls(spec["task"], spec["method"], spec["purpose"], grid, None if target is None else float(target),
+                   None if budget is None else int(budget))
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,24 @@ class MethodResult(SeedSummary):
     params: dict[str, Any] = field(default_factory=dict)
     target: float | None = None  #: G_tar of the study
     trials: int = 1  #: COMPLETE trials of the tuning study (the search the best one came from)
+    budget: int | None = None  #: the study's fine-tuning budget per seed
+
+    def penalised(self) -> list[float] | None:
+        """Every seed's n_tot, a missed one at n_exp + n_rol + the budget: the tables' penalised
+        rule whatever the study's miss rule (under ``shortfall`` a miss's objective value is larger,
+        to rank misses in a search; a table compares steps). Without a stored budget, the stored
+        values (the budget rule, the only one before the shortfall rule); None without those."""
+        if not self.per_seed:
+            return None
+        if self.budget is not None:
+            return [float(s.n_tot if s.reached else s.n_exp + s.n_rol + self.budget) for s in self.per_seed]
+        if any(s.value is None for s in self.per_seed):
+            return None
+        return self.values("value")
+
+    def penalised_mean(self) -> float | None:
+        v = self.penalised()
+        return None if v is None else float(sum(v) / len(v))
 
 
 @dataclass(frozen=True)
@@ -205,8 +226,13 @@ def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Coll
     return out
 
 
-def _rank(r: MethodResult) -> tuple[int, float]:
-    return (0 if r.reevaluated else 1, r.mean("n_tot") if r.reached else math.inf)
+def _rank(r: MethodResult) -> tuple[int, int, float]:
+    """Re-evaluated first; then every seed reached, by n_tot; then by the penalised mean (a search
+    trial that reached on 2 of 3 seeds beats a default pass that reached on none)."""
+    if r.reached:
+        return (0 if r.reevaluated else 1, 0, r.mean("n_tot"))
+    pen = r.penalised_mean()
+    return (0 if r.reevaluated else 1, 1, math.inf if pen is None else pen)
 
 
 def _method_result(storage: Any, study: optuna.Study, spec: StudyInfo, best: FrozenTrial,
@@ -228,7 +254,7 @@ def _method_result(storage: Any, study: optuna.Study, spec: StudyInfo, best: Fro
         task=spec.task, method=spec.method, study=name, trial=best.number, per_seed=per_seed,
         curves=_curves(trial, f"study {source}", problems), reevaluated=reevaluated, source=source,
         params=dict(best.user_attrs.get("params", best.params)), target=spec.target,
-        trials=trial_counts(study).get(TrialState.COMPLETE, 0),
+        trials=trial_counts(study).get(TrialState.COMPLETE, 0), budget=spec.budget,
     )
 
 

@@ -13,9 +13,10 @@ Rules, as in the paper unless said otherwise:
   against PIRL over all tasks with both; across tasks also an interquartile mean (IQM: the mean
   of the middle 50%, the trimmed mean of Agarwal et al. 2021), with stratified-bootstrap CIs that
   resample the seeds within each task (a bootstrap over two or three tasks means nothing);
-* penalised (not the paper's; every seed counted): a seed that missed G_tar counts the study's
-  objective, n_exp + n_rol + n_fro + the whole budget (a lower bound of its true cost), so every
-  method with seeds has a mean and every task with ACP and X a reduction;
+* penalised (not the paper's; every seed counted): a seed that missed G_tar counts
+  n_exp + n_rol + the study's whole budget (a lower bound of its true cost; the objective's value
+  under the budget rule, and the same under the shortfall rule, whose extra only ranks a search's
+  misses), so every method with seeds has a mean and every task with ACP and X a reduction;
 * with ``tasks`` (``acpstudy export --paper-tasks``: the paper's 15), a row for each of them in
   that order, studies or not, and the paper's own n_tot and reductions next to ours.
 """
@@ -51,14 +52,11 @@ def reduction(acp: MethodResult | None, other: MethodResult | None) -> float | N
 
 
 def penalised_reduction(acp: MethodResult | None, other: MethodResult | None) -> float | None:
-    """``100 (1 - mean value(ACP) / mean value(X))`` over every seed, missed ones at their objective."""
-    if acp is None or other is None or not _has_values(acp) or not _has_values(other):
+    """``100 (1 - mean(ACP) / mean(X))`` over every seed, a missed one at n_exp + n_rol + budget."""
+    a, x = (None, None) if acp is None or other is None else (acp.penalised_mean(), other.penalised_mean())
+    if a is None or x is None:
         return None
-    return 100.0 * (1.0 - acp.mean("value") / other.mean("value"))
-
-
-def _has_values(r: MethodResult) -> bool:
-    return bool(r.per_seed) and all(s.value is not None for s in r.per_seed)
+    return 100.0 * (1.0 - a / x)
 
 
 def reduction_ci(acp: MethodResult | None, other: MethodResult | None) -> tuple[float, float]:
@@ -85,7 +83,7 @@ class TableRow:
 
     def penalised_n_tot(self, method: str) -> float | None:
         r = self.results.get(method)
-        return r.mean("value") if r is not None and _has_values(r) else None
+        return None if r is None else r.penalised_mean()
 
     def n_tot(self, method: str) -> float | None:
         r = self.results.get(method)

@@ -37,3 +37,21 @@ def test_a_study_that_ran_to_another_g_tar_is_left_out_of_its_task_s_row(tmp_pat
     assert "ip-np-before" not in out.studies
     assert ("study ip-np-before: ran to G_tar 900, not InvertedPendulum-v5's current 950; left out of the tables"
             in out.problems)
+
+
+def test_a_shortfall_study_s_misses_count_at_their_budget_in_the_tables(tmp_path: Path, quick_spec,
+                                                                      cache_dir: Path) -> None:
+    """Under ``--miss-value shortfall`` a miss's objective value is its budget-rule value plus
+    the shortfall's share of the budget (to rank a search's misses); Table I's penalised mean must
+    still count it at n_exp + n_rol + budget, or a searched cell would look worse than it is."""
+    import dataclasses
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    spec = dataclasses.replace(quick_spec(method="np", budget=256), miss_value="shortfall")
+    create_study("ip-np-search", spec, storage_url=url, cache_dir=cache_dir)
+    run_worker("ip-np-search", url, n_trials=1, cache_dir=cache_dir)
+    cell = collect(url).results[("InvertedPendulum-v5", "np")]
+    (seed,) = cell.per_seed
+    assert not seed.reached and cell.budget == 256  # NP does not balance in 256 steps
+    assert seed.value is not None and seed.value > seed.n_exp + seed.n_rol + 256  # the shortfall's extra
+    assert cell.penalised() == [seed.n_exp + seed.n_rol + 256]

@@ -120,3 +120,18 @@ def test_the_ours_vs_paper_figure_marks_lower_bounds(collection: Collection) -> 
     assert by_label["ACP ours"] == (1.0,) and by_label["ACP paper"] == (3.1,) and by_label["AP paper"] == (4.5,)
     assert by_label["AP ours"] == pytest.approx(((2000 + 3000 + 10_100) / 3 / 1000,))  # penalised: a lower bound
     assert fig.notes and "InvertedPendulum AP 2/3" in fig.notes[0]
+
+
+def test_a_cell_that_reached_on_more_seeds_ranks_before_one_that_reached_on_none() -> None:
+    """Among studies of one cell where no study reached on every seed, the lower penalised mean is
+    chosen (a search trial with 2 of 3 seeds over a default pass with none), not the first by name."""
+    import dataclasses
+
+    from acpstudy.reports.collect import _rank
+
+    ip = "InvertedPendulum-v5"
+    none = dataclasses.replace(_result(ip, "acp", [None, None, None]), reevaluated=False, budget=BUDGET)
+    two = dataclasses.replace(_result(ip, "acp", [3000, None, 5000]), reevaluated=False, budget=BUDGET)
+    every = dataclasses.replace(_result(ip, "acp", [9000, 9000, 9000]), reevaluated=False, budget=BUDGET)
+    assert sorted([none, two, every], key=_rank) == [every, two, none]
+    assert two.penalised() == [3100.0, 10_100.0, 5100.0]

@@ -1,0 +1,198 @@
+"""Where ACP needs more steps than the paper's, and the measured reason (issue 15, item 4).
+
+Reads the storage (``acpstudy.reports.collect``: per task ACP's cell, its per-seed records and
+evaluation curves) and the shipped experts, and sets beside ACP's n_tot and the paper's:
+
+* G_tar's rule, shortened from ``acpstudy tasks`` (the zoo's PPO score after 1e6 steps, an
+  off-policy agent's score, Gymnasium's threshold, or measured with PPO);
+* the expert's normalised return (in brackets its recheck on 400 fresh episodes);
+* how far fine-tuning got, normalised (R - R_trivial) / (G_tar - R_trivial) with the expert
+  window's R_trivial (1.0 = G_tar), mean over seeds: BC's step-0 return, the best evaluation of
+  each seed's curve, the last evaluation;
+* the critic's held-out explained variance (mean over seeds);
+* a kind, by a fixed rule on those numbers (first that applies):
+  ``at most the paper's``; ``BC at G_tar`` (step 0 at 0.95 or more on average: n_tot is then
+  n_exp + n_rol + the first evaluations, and every rollout step is overhead);
+  ``reached, later`` (every seed reached); ``misses near G_tar`` (some seed missed, and the
+  seeds' best evaluations average 0.9 or more: G_tar sits where PPO's curve levels off);
+  ``misses far below`` (the best evaluations average under 0.9).
+
+The figure puts each task at (BC's step-0 return, best evaluation within the budget), both
+normalised: below the line y = 1, ACP's fine-tuning never reached G_tar on the average seed.
+
+    .venv/bin/python benchmarks/above_paper.py --storage sqlite:///benchmarks/results/reproduction/studies.db \\
+        --out benchmarks/results/reproduction/above_paper.md \\
+        --figure benchmarks/results/reproduction/figures/above-paper
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from acpstudy.experts import ExpertConfig
+from acpstudy.experts.bank import bank_entries
+from acpstudy.reports.collect import MethodResult, collect
+from acpstudy.tasks import PAPER_TASKS, get_task, paper_table
+
+NEAR = 0.9  #: best evaluations at this normalised return or more: "misses near G_tar"
+AT_TARGET = 0.95  #: BC's step-0 return at this or more: "BC at G_tar"
+
+
+def target_rule(source: str) -> str:
+    """G_tar's source in a few words."""
+    s = source.lower()
+    if s.startswith("rl_zoo3 benchmark: ppo"):
+        return "zoo PPO, 1e6 steps"
+    if s.startswith("rl_zoo3 benchmark:"):
+        return f"zoo {s.split(':', 1)[1].split()[0].upper()} (off-policy)"
+    if s.startswith("gymnasium"):
+        return "Gymnasium threshold"
+    if s.startswith("measured"):
+        return "measured (PPO)"
+    return source[:30]
+
+
+@dataclass(frozen=True)
+class Row:
+    task: str
+    n_tot: float  #: penalised mean (a missed seed at its budget)
+    reached: int
+    seeds: int
+    paper: float | None
+    rule: str
+    expert: str
+    start: float | None  #: normalised, mean over seeds
+    best: float | None
+    final: float | None
+    ev: float | None
+
+    @property
+    def kind(self) -> str:
+        if self.paper is not None and self.reached == self.seeds and self.n_tot <= self.paper:
+            return "at most the paper's"
+        if self.start is not None and self.start >= AT_TARGET:
+            return "BC at G_tar"
+        if self.reached == self.seeds:
+            return "reached, later"
+        if self.best is not None and self.best >= NEAR:
+            return "misses near G_tar"
+        return "misses far below"
+
+
+def _mean(xs: list[float | None]) -> float | None:
+    kept = [x for x in xs if x is not None and math.isfinite(x)]
+    return float(np.mean(kept)) if kept else None
+
+
+def row_of(result: MethodResult, trivial: float | None, expert: str) -> Row:
+    task = get_task(result.task)
+    target = result.target if result.target is not None else task.target_return
+
+    def norm(v: float | None) -> float | None:
+        if v is None or trivial is None or not math.isfinite(v) or target == trivial:
+            return None
+        return (v - trivial) / (target - trivial)
+
+    bests = [norm(max(c.mean)) for c in result.curves]
+    pen = result.penalised_mean()
+    return Row(
+        task=task.name, n_tot=pen if pen is not None else result.mean("n_tot"), reached=result.n_reached,
+        seeds=result.seeds,
+        paper=paper_table().get(task.name, {}).get("acp_tot"), rule=target_rule(task.target_source),
+        expert=expert,
+        start=_mean([norm(s.pretrained_return) for s in result.per_seed]),
+        best=_mean(bests),
+        final=_mean([norm(s.final_return) for s in result.per_seed]),
+        ev=_mean([s.critic_heldout_ev for s in result.per_seed]),
+    )
+
+
+def _f(v: float | None, fmt: str = ".2f") -> str:
+    return "" if v is None else format(v, fmt)
+
+
+def table(rows: list[Row], missing: list[str]) -> str:
+    lines = ["| task | ACP n_tot | paper | G_tar rule | expert (recheck) | BC step 0 | best | final "
+             "| critic EV | kind |",
+             "|---|---:|---:|---|---:|---:|---:|---:|---:|---|"]
+    for r in rows:
+        n = f"{r.n_tot / 1000:.1f}" + ("" if r.reached == r.seeds else f" ({r.reached}/{r.seeds})")
+        lines.append(f"| {r.task} | {n} | {_f(None if r.paper is None else r.paper / 1000, '.1f')} | {r.rule} "
+                     f"| {r.expert} | {_f(r.start)} | {_f(r.best)} | {_f(r.final)} | {_f(r.ev)} | {r.kind} |")
+    lines += [f"| {name} | n/a | | | | | | | | no ACP trial |" for name in missing]
+    kinds: dict[str, list[str]] = {}
+    for r in rows:
+        kinds.setdefault(r.kind, []).append(r.task)
+    summary = [f"* **{k}** ({len(v)}): {', '.join(v)}" for k, v in kinds.items()]
+    return "\n".join([__doc__.split("\n\n")[0], "", *lines, "", *summary]) + "\n"
+
+
+def figure(rows: list[Row], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"at most the paper's": "tab:green", "BC at G_tar": "tab:olive", "reached, later": "tab:blue",
+               "misses near G_tar": "tab:orange", "misses far below": "tab:red"}
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=150)
+    low = -0.3  # Ant's BC starts at -2.1 (below standing still): drawn at the edge, its value named
+    placed = 0
+    for kind, colour in colours.items():
+        pts = [r for r in rows if r.kind == kind and r.start is not None and r.best is not None]
+        for r in pts:
+            assert r.start is not None and r.best is not None
+            x, clipped = max(r.start, low), r.start < low
+            ax.scatter([x], [r.best], color=colour, s=36, marker="<" if clipped else "o",
+                       label=kind if r is pts[0] else None)
+            name = f"{r.task} ({r.start:.2f})" if clipped else r.task
+            ax.annotate(name, (x, r.best), textcoords="offset points", fontsize=6,
+                        xytext=(4, 3) if placed % 2 == 0 else (-4, -9), ha="left" if placed % 2 == 0 else "right")
+            placed += 1
+    ax.set_xlim(low - 0.05, 1.2)
+    ax.axhline(1.0, color="0.4", lw=0.8, ls="--")
+    ax.plot([0, 1.1], [0, 1.1], color="0.8", lw=0.8)
+    ax.set(xlabel="BC's step-0 return, normalised (1 = G_tar)",
+           ylabel="best evaluation within the budget, normalised",
+           title=f"ACP: from where BC starts to how far PPO gets ({len(rows)} tasks)")
+    ax.legend(fontsize=7, loc="lower right")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out.with_suffix(".png"))
+    plt.close(fig)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--storage", required=True, help="the Table I storage (sqlite:///... or postgresql://...)")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--figure", type=Path, help="also draw BC's start against the best evaluation (PNG)")
+    args = p.parse_args()
+    results = collect(args.storage, PAPER_TASKS).results
+    experts = {e.task: e.info for e in bank_entries(config=ExpertConfig())}
+    rows, missing = [], []
+    for env_id in PAPER_TASKS:
+        result = results.get((env_id, "acp"))
+        if result is None or not result.per_seed:
+            missing.append(get_task(env_id).name)
+            continue
+        info = experts.get(env_id)
+        trivial = None if info is None or not info.window else info.window.get("baseline")
+        expert = "" if info is None else f"{info.normalised:.2f}" + (
+            f" ({info.recheck['normalised']:.2f})" if info.recheck else "")
+        rows.append(row_of(result, trivial, expert))
+    text = table(rows, missing)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    print(text)
+    if args.figure is not None:
+        figure(rows, args.figure)
+
+
+if __name__ == "__main__":
+    main()
