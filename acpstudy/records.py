@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["SEED_KEYS", "SeedCurve", "SeedResult", "SeedSummary", "TrialRecord"]
+__all__ = ["SEED_KEYS", "SeedCurve", "SeedResult", "SeedSummary", "TrialRecord", "penalised_steps"]
 
 #: The step counts (and ``reached``) every stored per-seed record has; the rest came later.
 SEED_KEYS = ("n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached")
@@ -34,6 +34,12 @@ def _count(d: Mapping[str, Any], key: str) -> int | float:
 
 def _optional(d: Mapping[str, Any], key: str) -> int | float | None:
     return None if d.get(key) is None else _count(d, key)
+
+
+def penalised_steps(n_tot: float, n_exp: float, n_rol: float, reached: bool, budget: int) -> float:
+    """The steps a seed counts under the budget rule: ``n_tot`` if it reached ``G_tar`` within the
+    budget, else ``n_exp + n_rol + budget`` (the objective's value, and the tables' penalised mean)."""
+    return n_tot if reached else n_exp + n_rol + budget
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from acp_vs_ap import expert_text  # this directory: the scripts run as benchmarks/<name>.py
 
 from acpstudy.experts import ExpertConfig
 from acpstudy.experts.bank import bank_entries
@@ -183,9 +184,7 @@ def main() -> None:
             continue
         info = experts.get(env_id)
         trivial = None if info is None or not info.window else info.window.get("baseline")
-        expert = "" if info is None else f"{info.normalised:.2f}" + (
-            f" ({info.recheck['normalised']:.2f})" if info.recheck else "")
-        rows.append(row_of(result, trivial, expert))
+        rows.append(row_of(result, trivial, expert_text(info)))
     text = table(rows, missing)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)

@@ -56,7 +56,7 @@ def _num(row: dict[str, str], key: str) -> float | None:
     return float(v) if v not in ("", None) else None
 
 
-def _expert(info: ExpertInfo | None) -> str:
+def expert_text(info: ExpertInfo | None) -> str:
     """The expert's normalised return as its training recorded it, and its recheck on fresh
     episodes where one ran (``acpstudy experts recheck``)."""
     if info is None:
@@ -114,7 +114,7 @@ def main() -> None:
             f"| {task.name} | {task.time_limit} | {'' if ends is None else f'{ends:.0%}'} | "
             f"{'' if t_ext is None else f'{t_ext - task.time_limit:,.0f}'} | {norm('ap_step0_return')} | "
             f"{norm('acp_step0_return')} | {'untrained' if untrained else '' if ev is None else f'{ev:.2f}'} | "
-            f"{_expert(info)} | {red} |")
+            f"{expert_text(info)} | {red} |")
     text = "\n".join([__doc__.split("\n\n")[0], "", *lines]) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)

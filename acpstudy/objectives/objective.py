@@ -44,7 +44,7 @@ from ..methods import get_method
 from ..params import make_config
 from ..pipelines import PipelineConfig, PipelineResult, run_pipeline, seed_checkpointing
 from ..provenance import collect_provenance
-from ..records import SeedCurve, SeedResult, TrialRecord
+from ..records import SeedCurve, SeedResult, TrialRecord, penalised_steps
 from ..tasks import TaskSpec
 from .spaces import SearchSpace
 
@@ -105,7 +105,7 @@ def reached_within_budget(result: PipelineResult, budget: int) -> bool:
 def penalised_n_tot(result: PipelineResult, budget: int) -> int:
     """``n_tot`` of a seed that reached ``G_tar`` within the budget, else ``n_exp + n_rol + budget``
     (never less than a hit of the same seed: the value is monotone in the steps it took)."""
-    return result.n_tot if reached_within_budget(result, budget) else result.n_exp + result.n_rol + budget
+    return int(penalised_steps(result.n_tot, result.n_exp, result.n_rol, reached_within_budget(result, budget), budget))
 
 
 def trial_step(seed_index: int, steps: int, budget: int) -> int:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import statistics
 import subprocess
 import time
 from collections.abc import Iterable
@@ -31,7 +32,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from ..errors import ConfigError
 from ..methods import METHODS
-from ..records import SeedCurve, SeedResult, SeedSummary
+from ..records import SeedCurve, SeedResult, SeedSummary, penalised_steps
 from ..storage import StorageOptions, open_storage, redact
 from ..storage.queries import best_trial, trial_counts
 from ..study.names import EXPERT_ATTR, SPEC_ATTR
@@ -98,14 +99,14 @@ class MethodResult(SeedSummary):
         if not self.per_seed:
             return None
         if self.budget is not None:
-            return [float(s.n_tot if s.reached else s.n_exp + s.n_rol + self.budget) for s in self.per_seed]
+            return [float(penalised_steps(s.n_tot, s.n_exp, s.n_rol, s.reached, self.budget)) for s in self.per_seed]
         if any(s.value is None for s in self.per_seed):
             return None
         return self.values("value")
 
     def penalised_mean(self) -> float | None:
         v = self.penalised()
-        return None if v is None else float(sum(v) / len(v))
+        return None if v is None else statistics.fmean(v)
 
 
 @dataclass(frozen=True)

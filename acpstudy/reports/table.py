@@ -53,10 +53,10 @@ def reduction(acp: MethodResult | None, other: MethodResult | None) -> float | N
 
 def penalised_reduction(acp: MethodResult | None, other: MethodResult | None) -> float | None:
     """``100 (1 - mean(ACP) / mean(X))`` over every seed, a missed one at n_exp + n_rol + budget."""
-    a, x = (None, None) if acp is None or other is None else (acp.penalised_mean(), other.penalised_mean())
-    if a is None or x is None:
+    if acp is None or other is None:
         return None
-    return 100.0 * (1.0 - a / x)
+    a, x = acp.penalised_mean(), other.penalised_mean()
+    return None if a is None or x is None else 100.0 * (1.0 - a / x)
 
 
 def reduction_ci(acp: MethodResult | None, other: MethodResult | None) -> tuple[float, float]:
