@@ -29,7 +29,8 @@
 # the paper's Table I), NP_BUDGET (default 1000000, the paper's), WORKERS (default 1), SEARCH
 # (1: after the default pass, Optuna searches of ACP and AP in studies <task>-<method>-search, so that each
 # cell holds TRIALS trials with the default pass; default 0),
-# TRIALS (default 8), MISS_VALUE (how the searches count a seed that misses G_tar: shortfall, the
+# TRIALS (default 8), STARTUP (TPE's random start-up trials in a search, default 4: with TPE's own
+# 10, a search of 7 sampled trials would be random sampling throughout), MISS_VALUE (how the searches count a seed that misses G_tar: shortfall, the
 # default, ranks misses by how close their best return came, so that a search on a task no
 # configuration reaches still learns; budget: every miss the same; the default pass keeps budget), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy),
 # CHECKPOINTS (mid-seed checkpoints of fine-tuning), NROL_PAPER (1: after the default pass, ACP once
@@ -51,6 +52,7 @@ EVAL_CONFIRM=${EVAL_CONFIRM:-}
 WORKERS=${WORKERS:-1}
 SEARCH=${SEARCH:-0}
 TRIALS=${TRIALS:-8}
+STARTUP=${STARTUP:-4}
 MISS_VALUE=${MISS_VALUE:-shortfall}
 SWEEPS=${SWEEPS:-}
 NROL_PAPER=${NROL_PAPER:-0}
@@ -144,9 +146,11 @@ done
 [ "$SEARCH" = 1 ] || exit 0
 # The searches, same trial count for the methods compared. A study's space cannot change, so each
 # search is a study of its own, <task>-<method>-search, beside the default pass's: TRIALS - 1
-# sampled trials (the default pass is the cell's first), TPE with the median pruner; the export
-# takes the better of the two and counts the trials of both.
-SEARCH_FLAGS=(--no-default-trial --sampler tpe --pruner median --miss-value "$MISS_VALUE")
+# sampled trials (the default pass is the cell's first), TPE with the median pruner, its first
+# STARTUP trials random; the export takes the better of the two and counts the trials of both.
+# --update: a search begun with other sampler options (before STARTUP existed, TPE's 10) takes these.
+SEARCH_FLAGS=(--no-default-trial --sampler tpe --sampler-option "n_startup_trials=$STARTUP" --pruner median
+  --miss-value "$MISS_VALUE" --update)
 for task in $TASKS; do
   [[ " $shipped " == *" $task "* ]] || continue
   study "$task" acp "$((TRIALS - 1))" "$BUDGET" 3 --study "$task-acp-search" "${SEARCH_FLAGS[@]}" \

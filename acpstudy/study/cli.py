@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import yaml
+
 from ..checkpoints import CHECKPOINT_EVERY
 from ..cli_args import Parser, add_pipeline_arguments, non_negative_int, pipeline_params, positive_int, quiet_optuna
 from ..errors import ConfigError
@@ -30,6 +32,11 @@ def _assignments(items: list[str], flag: str) -> dict[str, str]:
         name, value = text.split("=", 1)
         out[name.strip()] = value.strip()
     return out
+
+
+def _named_options(items: list[str], flag: str) -> dict[str, Any] | None:
+    """``NAME=VALUE`` options with YAML values (``4`` an int, ``true`` a bool); None when none given."""
+    return {name: yaml.safe_load(value) for name, value in _assignments(items, flag).items()} or None
 
 
 def _range(text: str, name: str) -> tuple[float, float]:
@@ -61,6 +68,8 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "seed_base": args.seed_base,
         "sampler": args.sampler,
         "pruner": args.pruner,
+        "sampler_options": _named_options(getattr(args, "sampler_option", []), "--sampler-option"),
+        "pruner_options": _named_options(getattr(args, "pruner_option", []), "--pruner-option"),
         "default_trial": False if getattr(args, "no_default_trial", False) else None,
         "miss_value": getattr(args, "miss_value", None),
     }
@@ -262,6 +271,10 @@ def _add_spec_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
     )
     p.add_argument("--sampler", help="tpe (default), random, qmc, gp, cmaes or grid")
     p.add_argument("--pruner", help="none (default), median, halving or hyperband")
+    p.add_argument("--sampler-option", action="append", default=[], metavar="NAME=VALUE",
+                   help="an option of the Optuna sampler, e.g. n_startup_trials=4 for tpe (repeatable)")
+    p.add_argument("--pruner-option", action="append", default=[], metavar="NAME=VALUE",
+                   help="an option of the Optuna pruner, e.g. n_warmup_steps=5000 for median (repeatable)")
     p.add_argument(
         "--no-default-trial",
         action="store_true",

@@ -29,7 +29,7 @@ CONFIG_KEYS = frozenset({
     "miss_value",
 })
 #: Settings that are mappings: merged key by key, the later settings winning.
-_MAPPINGS = ("fix", "range", "grid")
+_MAPPINGS = ("fix", "range", "grid", "sampler_options", "pruner_options")
 
 
 @dataclass(frozen=True)
@@ -69,8 +69,8 @@ def read_config(path: str | Path | None) -> dict[str, Any]:
 
 
 def merge_settings(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
-    """``over`` laid on ``base``: a value of None leaves the base's; ``fix``, ``range`` and
-    ``grid`` merge name by name."""
+    """``over`` laid on ``base``: a value of None leaves the base's; ``fix``, ``range``, ``grid``
+    and the sampler's and pruner's options merge name by name."""
     out = dict(base)
     for key, value in over.items():
         if key in _MAPPINGS:

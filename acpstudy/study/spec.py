@@ -90,7 +90,19 @@ class StudySpec:
         if not isinstance(self.expert, ExpertConfig):
             raise ConfigError(f"StudySpec.expert must be an ExpertConfig, got {type(self.expert).__name__}")
         _check_sampler_packages(self.sampler)
+        self._check_options()
         self._check_fixed_values()
+
+    def _check_options(self) -> None:
+        """Sampler and pruner options Optuna does not take are refused here, at ``study create``,
+        not in every worker's first trial."""
+        for kind, name, build in (("sampler", self.sampler, lambda: make_sampler(self, 0)),
+                                  ("pruner", self.pruner, lambda: make_pruner(self))):
+            try:
+                build()
+            except (TypeError, ValueError) as exc:
+                options = self.sampler_options if kind == "sampler" else self.pruner_options
+                raise ConfigError(f"{kind} {name} with options {options}: {exc}") from None
 
     def _check_fixed_values(self) -> None:
         """The fixed values must make a valid pipeline with the task's defaults for the rest."""
@@ -244,12 +256,12 @@ def _cmaes(spec: StudySpec, seed: int) -> optuna.samplers.BaseSampler:
 
 
 def _grid(spec: StudySpec, seed: int) -> optuna.samplers.BaseSampler:
-    return optuna.samplers.GridSampler(spec.space.grid, seed=seed)
+    return optuna.samplers.GridSampler(spec.space.grid, seed=seed, **spec.sampler_options)
 
 
 SAMPLERS: dict[str, SamplerFactory] = {
     "tpe": _tpe,
-    "random": lambda spec, seed: optuna.samplers.RandomSampler(seed=seed),
+    "random": lambda spec, seed: optuna.samplers.RandomSampler(seed=seed, **spec.sampler_options),
     "qmc": lambda spec, seed: optuna.samplers.QMCSampler(seed=seed, scramble=True, **spec.sampler_options),
     "gp": lambda spec, seed: optuna.samplers.GPSampler(seed=seed, **spec.sampler_options),
     "cmaes": _cmaes,
@@ -268,7 +280,7 @@ def _hyperband(spec: StudySpec) -> optuna.pruners.BasePruner:
 
 
 PRUNERS: dict[str, PrunerFactory] = {
-    "none": lambda spec: optuna.pruners.NopPruner(),
+    "none": lambda spec: optuna.pruners.NopPruner(**spec.pruner_options),
     # no pruning on the first five evaluations: the first (step 0) is the untrained or just pretrained policy
     "median": lambda spec: optuna.pruners.MedianPruner(
         **{"n_startup_trials": 5, "n_warmup_steps": 5 * spec.eval_every, **spec.pruner_options}

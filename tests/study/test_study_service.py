@@ -13,7 +13,7 @@ import pytest
 from acpstudy.cli import main
 from acpstudy.errors import ConfigError
 from acpstudy.objectives import Shortfall
-from acpstudy.study import SPEC_ATTR, StudySpec, create_study, run_worker, study_status
+from acpstudy.study import SPEC_ATTR, StudySpec, create_study, make_pruner, make_sampler, run_worker, study_status
 from acpstudy.study.names import EXPERT_ATTR
 
 
@@ -71,6 +71,10 @@ def _cli_error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
     (["--fix", "bc.epochz=3"], "unknown parameter 'bc.epochz'"),
     (["--method", "acp", "--fix", "tau=5000"], "tau"),
     (["--method", "np", "--search", "ppo.learning_rate,n_rol"], "--search n_rol: not a searched dimension of np"),
+    (["--sampler-option", "n_startup_trails=4"], "sampler tpe with options {'n_startup_trails': 4}: "),
+    (["--sampler-option", "n_startup_trials"], "--sampler-option expects NAME=VALUE"),
+    (["--pruner", "median", "--pruner-option", "n_warmup_steps=-1"], "pruner median with options"),
+    (["--sampler", "random", "--sampler-option", "multivariate=true"], "sampler random with options"),
 ])
 def test_bad_study_input_writes_nothing(capsys: pytest.CaptureFixture[str], tmp_path: Path, extra: list[str],
                                         message: str) -> None:
@@ -237,6 +241,25 @@ def test_changed_settings_on_an_existing_study_are_refused_by_name(capsys: pytes
     assert (spec()["sampler"], spec()["pruner"], spec()["seeds"]) == ("random", "median", [0])
     assert main([*base, "--seeds", "1", "--sampler", "random", "--pruner", "median"]) == 0  # the same: resumed
     assert "exists, resumed" in capsys.readouterr().out
+
+
+def test_sampler_options_reach_the_sampler_and_can_be_updated(capsys: pytest.CaptureFixture[str],
+                                                              tmp_path: Path) -> None:
+    """An 8-trial search is random sampling under TPE's default 10 start-up trials; the option
+    lets TPE steer sooner, and an existing study takes it with --update (it steers, it does not
+    change what a trial's value means)."""
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    base = ["study", "create", "--study", "x", "--task", "InvertedPendulum-v5", "--method", "np", "--storage", url,
+            "--defer-expert", "--seeds", "1", "--budget", "5000"]
+    assert main(base) == 0
+    err = _cli_error(capsys, [*base, "--sampler-option", "n_startup_trials=4"])
+    assert "sampler_options {} -> {'n_startup_trials': 4}" in err and "pass --update" in err
+    assert main([*base, "--sampler-option", "n_startup_trials=4", "--pruner-option", "n_warmup_steps=0",
+                 "--pruner", "median", "--update"]) == 0
+    stored = StudySpec.from_dict(optuna.load_study(study_name="x", storage=url).user_attrs[SPEC_ATTR])
+    assert stored.sampler_options == {"n_startup_trials": 4} and stored.pruner_options == {"n_warmup_steps": 0}
+    sampler, pruner = make_sampler(stored, seed=0), make_pruner(stored)
+    assert sampler._n_startup_trials == 4 and pruner._n_warmup_steps == 0
 
 
 # -- read-only and corrupted files (issue 13) ----------------------------------------------------
