@@ -9,6 +9,7 @@ optuna-dashboard read it as they read any study.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -99,7 +100,9 @@ class StudySpec:
         for kind, name, build in (("sampler", self.sampler, lambda: make_sampler(self, 0)),
                                   ("pruner", self.pruner, lambda: make_pruner(self))):
             try:
-                build()
+                with warnings.catch_warnings():  # qmc, gp: "experimental", said once by the worker
+                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    build()
             except (TypeError, ValueError) as exc:
                 options = self.sampler_options if kind == "sampler" else self.pruner_options
                 raise ConfigError(f"{kind} {name} with options {options}: {exc}") from None
