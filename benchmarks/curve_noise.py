@@ -35,6 +35,7 @@ import numpy as np
 from acpstudy.config import EvalConfig
 from acpstudy.experts import ExpertConfig
 from acpstudy.experts.bank import bank_entries
+from acpstudy.provenance import collect_provenance
 from acpstudy.records import SeedCurve
 from acpstudy.reports.collect import collect
 from acpstudy.tasks import PAPER_TASKS, get_task
@@ -126,7 +127,10 @@ def main() -> None:
             if curves:
                 target = result.target if result.target is not None else task.target_return
                 lines.append(cell_row(task.name, method, curves, trivial, target))
-    text = "\n".join([__doc__.split("\n\n    .venv")[0], "", *lines]) + "\n"
+    source = (f"Read from `{args.storage}` by `benchmarks/curve_noise.py` at git "
+              f"{collect_provenance().git_revision}; each trial's configuration, seeds, versions and "
+              "revision are in the storage (the export's `report.json`).")
+    text = "\n".join([__doc__.split("\n\n    .venv")[0], "", *lines, "", source]) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
     print(text)
