@@ -97,14 +97,14 @@ class StudySpec:
     def _check_options(self) -> None:
         """Sampler and pruner options Optuna does not take are refused here, at ``study create``,
         not in every worker's first trial."""
-        for kind, name, build in (("sampler", self.sampler, lambda: make_sampler(self, 0)),
-                                  ("pruner", self.pruner, lambda: make_pruner(self))):
+        checks = (("sampler", self.sampler, self.sampler_options, lambda: make_sampler(self, 0)),
+                  ("pruner", self.pruner, self.pruner_options, lambda: make_pruner(self)))
+        for kind, name, options, build in checks:
             try:
                 with warnings.catch_warnings():  # qmc, gp: "experimental", said once by the worker
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                     build()
             except (TypeError, ValueError) as exc:
-                options = self.sampler_options if kind == "sampler" else self.pruner_options
                 raise ConfigError(f"{kind} {name} with options {options}: {exc}") from None
 
     def _check_fixed_values(self) -> None:
