@@ -203,16 +203,19 @@ def run_worker(
                     )
         except KeyboardInterrupt as exc:
             with stop_signals_ignored():
-                _requeue_interrupted(study, storage, current, str(exc) or "SIGINT", options)
+                _requeue_interrupted(study, storage, current, str(exc) or "SIGINT")
             return WorkerReport(trials=ran, interrupted=True)
     return WorkerReport(trials=ran, interrupted=False)
 
 
-def _requeue_interrupted(
-    study: optuna.Study, storage: BaseStorage, current: list[int], reason: str, options: StorageOptions
-) -> None:
+def _requeue_interrupted(study: optuna.Study, storage: BaseStorage, current: list[int], reason: str) -> None:
     """The trial this worker ran, failed if a stop left it RUNNING, and re-enqueued. Through the
-    storage's public API: the study's trials are not loaded (thousands, with their curves)."""
+    storage's public API: the study's trials are not loaded (thousands, with their curves).
+
+    A deliberate stop re-enqueues it however often it was stopped before: ``max_retry`` bounds
+    the retries of trials whose workers die (a trial that keeps killing them), not the stops of a
+    long run that resumes. Counted against it, the fourth stop of one trial left a study of one
+    trial without it, and the next worker sampled another configuration in its place."""
     if not current:
         return
     study_id = storage.get_study_id_from_name(study.study_name)
@@ -223,7 +226,7 @@ def _requeue_interrupted(
         storage.set_trial_state_values(trial_id, TrialState.FAIL)
         trial = storage.get_trial(trial_id)
     if trial.state == TrialState.FAIL:
-        RetryStaleTrial(max_retry=options.max_retry)(study, trial, reason=f"its worker was stopped by {reason}")
+        RetryStaleTrial(max_retry=None)(study, trial, reason=f"its worker was stopped by {reason}")
 
 
 def _log_trial(worker_index: int, trial: FrozenTrial) -> None:
