@@ -117,7 +117,8 @@ class Normalizer:
         """Exactly ``VecNormalize.normalize_obs``."""
         if self.obs_rms is None:
             return np.asarray(obs, dtype=np.float32)
-        out = np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + EPSILON), -self.clip_obs, self.clip_obs)
+        out: np.ndarray = np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + EPSILON),
+                                  -self.clip_obs, self.clip_obs)
         return out.astype(np.float32)
 
     @property

@@ -165,12 +165,14 @@ def normalised_return(values: np.ndarray, task: str, target: float) -> np.ndarra
     The same normalisation as the expert target, so that the 0.65 line is G_exp.
     """
     if target > 0:
-        return values / target
+        fraction: np.ndarray = values / target
+        return fraction
     from ..experts import trivial_return
     from ..tasks import get_task
 
     g_0 = trivial_return(get_task(task, target_return=target))
-    return (values - g_0) / (target - g_0)
+    way: np.ndarray = (values - g_0) / (target - g_0)
+    return way
 
 
 def sweep_values(sweep: SweepResult) -> list[np.ndarray]:
