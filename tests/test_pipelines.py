@@ -195,3 +195,22 @@ def test_a_screen_passes_screen_at_of_the_way_from_the_trivial_return_to_g_tar(i
     assert screen_threshold(ip_task.with_overrides(target_return=r0), EvalConfig(screen=5)) == -np.inf
     # while the screen is off the recorded configuration is the one earlier records hold
     assert "screen" not in PipelineConfig(task=ip_task, method=Method.ACP).to_dict()["eval"]
+
+
+def test_pusher_s_floor_keeps_the_object_off_the_clip_in_fresh_episodes() -> None:
+    """Table I's one Pusher episode holds the object still: without the task's floor its
+    coordinates, std 0 there, sit at the clip on every step of every other episode."""
+    from acpstudy.experts import load_expert
+    from acpstudy.normalization import Normalizer, observation_statistics
+
+    task = get_task("Pusher-v5")
+    expert = load_expert(Path(__file__).parents[1] / "benchmarks/experts/Pusher-v5/policy.npz", task)
+    demos = collect_demonstrations(expert, task, 100, seed=0)
+    fresh = collect_demonstrations(expert, task, 500, seed=1).observations
+    obj = slice(17, 19)  # the object's x, y
+    assert np.all(demos.observations[:, obj].std(0) < 1e-6)
+    unfloored = Normalizer(obs_rms=observation_statistics(demos.observations)).observations(fresh)
+    assert np.mean(np.abs(unfloored[:, obj]) >= 10) > 0.75
+    assert PipelineConfig(task=task, method="ap").min_std == task.obs_min_std == 0.1
+    floored = Normalizer(obs_rms=observation_statistics(demos.observations, min_std=task.obs_min_std))
+    assert np.max(np.abs(floored.observations(fresh)[:, obj])) < 10
