@@ -36,7 +36,7 @@ from ..records import SeedCurve, SeedResult, SeedSummary, penalised_steps
 from ..storage import StorageOptions, open_storage, redact
 from ..storage.queries import best_trial, trial_counts
 from ..study.names import EXPERT_ATTR, SPEC_ATTR
-from .targets import one_target_per_task
+from .targets import one_target_per_task, superseded
 
 if TYPE_CHECKING:
     from ..study.spec import StudySpec
@@ -181,8 +181,8 @@ def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Coll
     specs: dict[str, StudyInfo] = {}
     for s in summaries:
         raw = s.user_attrs.get(SPEC_ATTR)
-        if raw is None:
-            continue  # a study of someone else's: not ours to report
+        if raw is None or superseded(s, out.problems):
+            continue  # a study of someone else's (not ours to report), or one superseded
         try:
             specs[s.study_name] = StudyInfo.read(raw, s.user_attrs.get("acpstudy.task"))
         except (ConfigError, KeyError, TypeError, ValueError) as exc:

@@ -1,14 +1,15 @@
-"""One G_tar per task row: studies that ran to another target than the task's current one stay out."""
+"""One G_tar per task row: studies that ran to another target than the task's current one stay out,
+as do studies marked superseded."""
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from .collect import StudyInfo
 
-__all__ = ["one_target_per_task"]
+__all__ = ["one_target_per_task", "superseded"]
 
 
 def one_target_per_task(specs: dict[str, StudyInfo], problems: list[str]) -> dict[str, StudyInfo]:
@@ -39,6 +40,18 @@ def one_target_per_task(specs: dict[str, StudyInfo], problems: list[str]) -> dic
                 problems.append(f"study {n}: ran to G_tar {shown}, not {task}'s current {current:g}; "
                                 "left out of the tables")
     return keep
+
+
+def superseded(summary: Any, problems: list[str]) -> bool:
+    """Whether a study (an Optuna ``FrozenStudy``) is marked superseded (:data:`SUPERSEDED_ATTR`);
+    if so, it is named in ``problems`` with the reason it was given."""
+    from ..study.names import SUPERSEDED_ATTR
+
+    reason = summary.user_attrs.get(SUPERSEDED_ATTR)
+    if not reason:
+        return False
+    problems.append(f"study {summary.study_name}: superseded ({reason}); left out of the tables")
+    return True
 
 
 def _same_target(a: float | None, b: float) -> bool:

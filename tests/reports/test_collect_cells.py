@@ -39,6 +39,27 @@ def test_a_study_that_ran_to_another_g_tar_is_left_out_of_its_task_s_row(tmp_pat
             in out.problems)
 
 
+def test_a_superseded_study_stays_in_the_storage_and_out_of_the_tables(tmp_path: Path, quick_spec,
+                                                                     cache_dir: Path) -> None:
+    """A task default changed after a default pass ran (Pusher's observation floor, 2026-12-19):
+    the old study, marked superseded, is neither the cell nor counted in its trials."""
+    import optuna
+
+    from acpstudy.study.names import SUPERSEDED_ATTR
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    for name in ("ip-np-old", "ip-np"):
+        create_study(name, quick_spec(method="np", budget=256), storage_url=url, cache_dir=cache_dir)
+        run_worker(name, url, n_trials=1, cache_dir=cache_dir)
+    assert collect(url).results[("InvertedPendulum-v5", "np")].trials == 2
+    optuna.load_study(study_name="ip-np-old", storage=url).set_user_attr(SUPERSEDED_ATTR, "ran without the floor")
+    out = collect(url)
+    cell = out.results[("InvertedPendulum-v5", "np")]
+    assert cell.study == "ip-np" and cell.trials == 1 and "ip-np-old" not in out.studies
+    assert "study ip-np-old: superseded (ran without the floor); left out of the tables" in out.problems
+    assert len(optuna.load_study(study_name="ip-np-old", storage=url).trials) == 1  # nothing deleted
+
+
 def test_a_shortfall_study_s_misses_count_at_their_budget_in_the_tables(tmp_path: Path, quick_spec,
                                                                       cache_dir: Path) -> None:
     """Under ``--miss-value shortfall`` a miss's objective value is its budget-rule value plus
