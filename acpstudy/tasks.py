@@ -114,12 +114,9 @@ _PUSHER_PPO = PPOConfig(
 # measured per task (benchmarks/results/idp_diagnosis/, benchmarks/results/finetune_guards/):
 # InvertedDoublePendulum's pole cosines have std 3e-4 in the demonstrations, and without a floor
 # its cloned actor scores 1.0-8.4k at step 0 instead of 8.4-9.3k. InvertedPendulum loses all it
-# learned with one (its pole angle, std 0.011, is what the actor must resolve). Pusher
-# (benchmarks/results/pusher_diagnosis/): in Table I's one demonstration episode (100 steps) the
-# object never moves, so its coordinates have std 0 there and sit at the clip (±10) on every step
-# of every other episode; without a floor the cloned actor starts at -49.7 / -55.4 / -51.5 (seeds
-# 0-2; zero torques -54.6), with 0.1 at -39.3 / -40.4 / -40.1, the expert's level (two episodes
-# give the same without a floor). Walker2d, Hopper, Ant and Humanoid: no better with one.
+# learned with one (its pole angle, std 0.011, is what the actor must resolve). Pusher: Table I's
+# one episode never moves the object (std 0, then at the clip elsewhere); BC at 0.17 of G_tar
+# without, 0.70 with (benchmarks/results/pusher_diagnosis/bc_floor.md; others: no change).
 _OBS_MIN_STD = {"InvertedDoublePendulum": 0.1, "Pusher": 0.1}
 
 # Fine-tuning guards of the pretrained methods (AP, PIRL, ACP), measured per task with the
