@@ -110,13 +110,11 @@ _PUSHER_PPO = PPOConfig(
     source="acpstudy: the zoo's mujoco-defaults (normalize, SB3 PPO defaults); the zoo tunes no PPO for Pusher",
 )
 
-# Floors of the per-dimension std of the demonstration statistics (observation normalisation),
-# measured per task (benchmarks/results/idp_diagnosis/, benchmarks/results/finetune_guards/):
-# InvertedDoublePendulum's pole cosines have std 3e-4 in the demonstrations, and without a floor
-# its cloned actor scores 1.0-8.4k at step 0 instead of 8.4-9.3k. InvertedPendulum loses all it
-# learned with one (its pole angle, std 0.011, is what the actor must resolve). Pusher: Table I's
-# one episode never moves the object (std 0, then at the clip elsewhere); BC at 0.17 of G_tar
-# without, 0.70 with (benchmarks/results/pusher_diagnosis/bc_floor.md; others: no change).
+# Floors of the per-dimension std of the demonstration statistics, measured per task (results in
+# benchmarks/results/: idp_diagnosis/, finetune_guards/, pusher_diagnosis/): IDP's pole cosines
+# have std 3e-4 in the demonstrations, its BC scores 1.0-8.4k at step 0 without, 8.4-9.3k with;
+# Pusher's one episode never moves the object (std 0): BC at 0.17 of G_tar without, 0.70 with.
+# InvertedPendulum loses all it learned with one (its pole angle, std 0.011).
 _OBS_MIN_STD = {"InvertedDoublePendulum": 0.1, "Pusher": 0.1}
 
 # Fine-tuning guards of the pretrained methods (AP, PIRL, ACP), measured per task with the
