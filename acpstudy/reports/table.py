@@ -16,7 +16,9 @@ Rules, as in the paper unless said otherwise:
 * penalised (not the paper's; every seed counted): a seed that missed G_tar counts
   n_exp + n_rol + the study's whole budget (a lower bound of its true cost; the objective's value
   under the budget rule, and the same under the shortfall rule, whose extra only ranks a search's
-  misses), so every method with seeds has a mean and every task with ACP and X a reduction;
+  misses), so every method with seeds has a mean and every task with ACP and X a reduction; its
+  average also over only the tasks where one of the two reached G_tar on some seed (where both
+  missed everywhere, the reduction is a ratio of two budgets, e.g. NP's 1e6 with ACP's 300k);
 * with ``tasks`` (``acpstudy export --paper-tasks``: the paper's 15), a row for each of them in
   that order, studies or not, and the paper's own n_tot and reductions next to ours.
 """
@@ -133,6 +135,9 @@ class Table:
     problems: tuple[str, ...] = ()
     notes: tuple[str, ...] = field(default_factory=tuple)
     penalised: dict[str, Average] = field(default_factory=dict)  #: every seed counted (no intervals)
+    #: the penalised means over the tasks where ACP or the other method reached G_tar on some seed:
+    #: where both missed on every seed, the penalised reduction is a ratio of two budgets, no measurement
+    penalised_measured: dict[str, Average] = field(default_factory=dict)
 
     @property
     def seed_counts(self) -> list[int]:
@@ -164,7 +169,7 @@ def table_one(collection: Collection, tasks: Sequence[str] | None = None) -> Tab
                 problems.append(f"{task} {m}: best trial {r.trial} of {r.study} is not re-evaluated "
                                 "(numbers from the search itself)")
         rows.append(row)
-    averages, penalised = {}, {}
+    averages, penalised, penalised_measured = {}, {}, {}
     for x in COMPARED:
         used = [row for row in rows if row.reductions[x] is not None]
         if x == NP:  # the paper averages against NP only where NP converged
@@ -172,9 +177,13 @@ def table_one(collection: Collection, tasks: Sequence[str] | None = None) -> Tab
         averages[x] = Average(x, tuple(row.task for row in used),
                               tuple(float(v) for row in used if (v := row.reductions[x]) is not None),
                               tuple(_runs(row.results[ACP], row.results[x]) for row in used))
-        scored = [(row.task, v) for row in rows if (v := row.penalised.get(x)) is not None]
-        penalised[x] = Average(x, tuple(t for t, _ in scored), tuple(float(v) for _, v in scored))
-    return Table(tuple(rows), averages, tuple(dict.fromkeys(problems)), penalised=penalised)
+        scored = [(row, v) for row in rows if (v := row.penalised.get(x)) is not None]
+        penalised[x] = Average(x, tuple(row.task for row, _ in scored), tuple(float(v) for _, v in scored))
+        measured = [(row, v) for row, v in scored if any(r is not None and r.n_reached > 0
+                                                           for r in (row.results[ACP], row.results[x]))]
+        penalised_measured[x] = Average(x, tuple(row.task for row, _ in measured), tuple(float(v) for _, v in measured))
+    return Table(tuple(rows), averages, tuple(dict.fromkeys(problems)), penalised=penalised,
+                 penalised_measured=penalised_measured)
 
 
 # -- cells -----------------------------------------------------------------------------------
@@ -234,14 +243,16 @@ def to_markdown(table: Table) -> str:
         lines.append(f"| {_name(row.task)} | " + " | ".join(cells) + " |")
     lines += ["", "Average sample reduction of ACP (over tasks; 95% stratified-bootstrap CI: the seeds resampled "
               "within each task):", ""]
-    lines += ["| against | tasks | mean | IQM | penalised mean (tasks) | paper (15 tasks) |",
-              "|---|---:|---:|---:|---:|---:|"]
+    lines += ["| against | tasks | mean | IQM | penalised mean (tasks) | penalised, some seed reached (tasks) "
+              "| paper (15 tasks) |", "|---|---:|---:|---:|---:|---:|---:|"]
     for x, avg in table.averages.items():
-        pen = table.penalised.get(x)
-        pen_text = "n/a" if pen is None or not pen.values else f"{_pct(pen.mean)} ({len(pen.values)})"
+        pens = [table.penalised.get(x), table.penalised_measured.get(x)]
+        pen_text = " | ".join("n/a" if p is None or not p.values else f"{_pct(p.mean)} ({len(p.values)})" for p in pens)
         lines.append(f"| {METHODS[x].label} | {len(avg.values)} | {_pct(avg.mean if avg.values else None)}"
                      f"{_ci_pct(avg.ci)} | {_pct(avg.iqm if avg.values else None)}{_ci_pct(avg.iqm_ci)} | "
                      f"{pen_text} | {paper_average(x):.1f}% |")
+    lines += ["", "(The last penalised mean leaves out the tasks where both methods missed G_tar on every seed: "
+              "there the penalised reduction compares two budgets, e.g. NP's 1e6 steps with ACP's 300k.)"]
     if any(row.paper is not None for row in table.rows):
         lines += ["", *paper_markdown(table)]
     lines += ["", "Trials searched and seeds per method (\"search\": the numbers are the search trial's own, "
@@ -344,8 +355,9 @@ def to_csv(table: Table) -> str:
             if stat == "mean":
                 cells[header.index(f"paper_reduction_vs_{x}")] = num(paper_average(x))
             w.writerow([*cells, ""])
-    for x, avg in table.penalised.items():
-        cells = [f"average_penalised_vs_{x}"] + [""] * (len(header) - 2)
-        cells[header.index(f"penalised_reduction_vs_{x}")] = num(avg.mean if avg.values else None)
-        w.writerow([*cells, ""])
+    for kind, averages in (("penalised", table.penalised), ("penalised_measured", table.penalised_measured)):
+        for x, avg in averages.items():
+            cells = [f"average_{kind}_vs_{x}"] + [""] * (len(header) - 2)
+            cells[header.index(f"penalised_reduction_vs_{x}")] = num(avg.mean if avg.values else None)
+            w.writerow([*cells, ""])
     return buf.getvalue()

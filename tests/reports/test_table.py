@@ -4,6 +4,7 @@ ours, from collected results built in memory (no storage, no figures: millisecon
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 
 import pytest
@@ -88,8 +89,6 @@ def test_markdown_puts_ours_next_to_the_papers(collection: Collection) -> None:
 
 
 def test_csv_says_where_acp_started_and_how_its_critic_fitted(collection: Collection) -> None:
-    import dataclasses
-
     ip = "InvertedPendulum-v5"
     acp = collection.results[(ip, "acp")]
     seeds = tuple(dataclasses.replace(s, pretrained_return=900.0 + 10 * i, critic_heldout_ev=0.5 if i else None,
@@ -101,8 +100,6 @@ def test_csv_says_where_acp_started_and_how_its_critic_fitted(collection: Collec
 
 
 def test_every_cell_states_its_trial_count(collection: Collection) -> None:
-    import dataclasses
-
     key = ("InvertedPendulum-v5", "acp")
     collection.results[key] = dataclasses.replace(collection.results[key], trials=8)
     table = table_one(collection, tasks=PAPER_TASKS)
@@ -125,8 +122,6 @@ def test_the_ours_vs_paper_figure_marks_lower_bounds(collection: Collection) -> 
 def test_a_cell_that_reached_on_more_seeds_ranks_before_one_that_reached_on_none() -> None:
     """Among studies of one cell where no study reached on every seed, the lower penalised mean is
     chosen (a search trial with 2 of 3 seeds over a default pass with none), not the first by name."""
-    import dataclasses
-
     from acpstudy.reports.collect import _rank
 
     ip = "InvertedPendulum-v5"
@@ -135,3 +130,18 @@ def test_a_cell_that_reached_on_more_seeds_ranks_before_one_that_reached_on_none
     every = dataclasses.replace(_result(ip, "acp", [9000, 9000, 9000]), reevaluated=False, budget=BUDGET)
     assert sorted([none, two, every], key=_rank) == [every, two, none]
     assert two.penalised() == [3100.0, 10_100.0, 5100.0]
+
+
+def test_the_measured_penalised_mean_leaves_out_tasks_where_both_missed_everywhere(collection: Collection) -> None:
+    hopper = "Hopper-v5"  # NP and ACP miss every seed: NP's 1e6 budget against ACP's 10k is no saving
+    collection.results[(hopper, "np")] = _result(hopper, "np", [None], pre=0)
+    collection.results[(hopper, "np")] = dataclasses.replace(collection.results[(hopper, "np")], budget=1_000_000)
+    collection.results[(hopper, "acp")] = _result(hopper, "acp", [None, None, None])
+    table = table_one(collection, tasks=PAPER_TASKS)
+    assert table.penalised["np"].tasks == ("Hopper-v5", "InvertedPendulum-v5")
+    assert table.penalised_measured["np"].tasks == ("InvertedPendulum-v5",)
+    assert table.penalised_measured["np"].mean == pytest.approx(100 * (1 - 1000 / 5900))
+    by_env = {r["env"]: r for r in csv.DictReader(io.StringIO(to_csv(table)))}
+    assert float(by_env["average_penalised_measured_vs_np"]["penalised_reduction_vs_np"]) == pytest.approx(
+        100 * (1 - 1000 / 5900))
+    assert "penalised, some seed reached (tasks)" in to_markdown(table)
