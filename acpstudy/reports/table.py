@@ -74,6 +74,11 @@ def _runs(acp: MethodResult | None, other: MethodResult | None) -> stats.TaskRun
     return (tuple(acp.values("n_tot")), tuple(other.values("n_tot")) if other.reached else None)
 
 
+def _some_seed_reached(row: TableRow, x: str) -> bool:
+    """ACP or method ``x`` reached G_tar on at least one seed of the row's task."""
+    return any(r is not None and r.n_reached > 0 for r in (row.results[ACP], row.results[x]))
+
+
 @dataclass(frozen=True)
 class TableRow:
     task: str
@@ -179,8 +184,7 @@ def table_one(collection: Collection, tasks: Sequence[str] | None = None) -> Tab
                               tuple(_runs(row.results[ACP], row.results[x]) for row in used))
         scored = [(row, v) for row in rows if (v := row.penalised.get(x)) is not None]
         penalised[x] = Average(x, tuple(row.task for row, _ in scored), tuple(float(v) for _, v in scored))
-        measured = [(row, v) for row, v in scored if any(r is not None and r.n_reached > 0
-                                                           for r in (row.results[ACP], row.results[x]))]
+        measured = [(row, v) for row, v in scored if _some_seed_reached(row, x)]
         penalised_measured[x] = Average(x, tuple(row.task for row, _ in measured), tuple(float(v) for _, v in measured))
     return Table(tuple(rows), averages, tuple(dict.fromkeys(problems)), penalised=penalised,
                  penalised_measured=penalised_measured)

@@ -134,8 +134,7 @@ def test_a_cell_that_reached_on_more_seeds_ranks_before_one_that_reached_on_none
 
 def test_the_measured_penalised_mean_leaves_out_tasks_where_both_missed_everywhere(collection: Collection) -> None:
     hopper = "Hopper-v5"  # NP and ACP miss every seed: NP's 1e6 budget against ACP's 10k is no saving
-    collection.results[(hopper, "np")] = _result(hopper, "np", [None], pre=0)
-    collection.results[(hopper, "np")] = dataclasses.replace(collection.results[(hopper, "np")], budget=1_000_000)
+    collection.results[(hopper, "np")] = dataclasses.replace(_result(hopper, "np", [None], pre=0), budget=1_000_000)
     collection.results[(hopper, "acp")] = _result(hopper, "acp", [None, None, None])
     table = table_one(collection, tasks=PAPER_TASKS)
     assert table.penalised["np"].tasks == ("Hopper-v5", "InvertedPendulum-v5")
