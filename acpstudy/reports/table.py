@@ -255,8 +255,13 @@ def to_markdown(table: Table) -> str:
         lines.append(f"| {METHODS[x].label} | {len(avg.values)} | {_pct(avg.mean if avg.values else None)}"
                      f"{_ci_pct(avg.ci)} | {_pct(avg.iqm if avg.values else None)}{_ci_pct(avg.iqm_ci)} | "
                      f"{pen_text} | {paper_average(x):.1f}% |")
-    lines += ["", "(The last penalised mean leaves out the tasks where both methods missed G_tar on every seed: "
-              "there the penalised reduction compares two budgets, e.g. NP's 1e6 steps with ACP's 300k.)"]
+    left_out = {x: [t for t in table.penalised[x].tasks if t not in table.penalised_measured[x].tasks]
+                for x in table.penalised if x in table.penalised_measured}
+    if any(left_out.values()):
+        lines += ["", "(The last penalised mean leaves out the tasks where both methods missed G_tar on every seed, "
+                  "where the penalised reduction compares two budgets, e.g. NP's 1e6 steps with ACP's 300k: "
+                  + "; ".join(f"vs {METHODS[x].label} {', '.join(_name(t) for t in tasks)}"
+                              for x, tasks in left_out.items() if tasks) + ".)"]
     if any(row.paper is not None for row in table.rows):
         lines += ["", *paper_markdown(table)]
     lines += ["", "Trials searched and seeds per method (\"search\": the numbers are the search trial's own, "

@@ -143,4 +143,12 @@ def test_the_measured_penalised_mean_leaves_out_tasks_where_both_missed_everywhe
     by_env = {r["env"]: r for r in csv.DictReader(io.StringIO(to_csv(table)))}
     assert float(by_env["average_penalised_measured_vs_np"]["penalised_reduction_vs_np"]) == pytest.approx(
         100 * (1 - 1000 / 5900))
-    assert "penalised, some seed reached (tasks)" in to_markdown(table)
+    markdown = to_markdown(table)
+    assert "penalised, some seed reached (tasks)" in markdown
+    assert "leaves out the tasks where both methods missed" in markdown and "vs NP Hopper." in markdown
+
+
+def test_the_markdown_says_nothing_is_left_out_when_nothing_is(collection: Collection) -> None:
+    table = table_one(collection, tasks=PAPER_TASKS)
+    assert all(table.penalised[x].tasks == table.penalised_measured[x].tasks for x in table.penalised)
+    assert "leaves out the tasks" not in to_markdown(table)
