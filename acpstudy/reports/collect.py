@@ -292,7 +292,7 @@ def _sweep(study: optuna.Study, spec: StudyInfo, problems: list[str]) -> SweepRe
 
 
 def reeval_spec(spec: StudySpec, best: FrozenTrial, seeds: Iterable[int]) -> StudySpec:
-    """Every parameter fixed to the best trial's true values, fresh seeds, purpose ``reeval``."""
+    """Every parameter fixed to the best trial's true values, fresh seeds, purpose ``reeval``, no search."""
     from ..objectives import SearchSpace
 
     params = dict(best.user_attrs.get("params", {}))
@@ -300,7 +300,7 @@ def reeval_spec(spec: StudySpec, best: FrozenTrial, seeds: Iterable[int]) -> Stu
         raise ConfigError(f"trial {best.number} has no params attribute to re-evaluate")
     fixed = {**spec.space.fixed, **{k: v for k, v in params.items() if k != "tau_fraction"}}
     return dataclasses.replace(spec, space=SearchSpace((), fixed), seeds=tuple(seeds), sampler="random",
-                               pruner="none", purpose="reeval")
+                               sampler_options={}, pruner="none", pruner_options={}, purpose="reeval")
 
 
 def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SEEDS,

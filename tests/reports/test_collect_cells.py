@@ -3,10 +3,13 @@ beside it): real SQLite studies of NP on InvertedPendulum, a few seconds."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
-from acpstudy.reports.collect import collect
-from acpstudy.study import create_study, run_worker
+import optuna
+
+from acpstudy.reports.collect import collect, plan_reevaluations
+from acpstudy.study import StudySpec, create_study, run_worker
 
 
 def test_a_search_beside_the_default_pass_counts_in_the_cells_trials(tmp_path: Path, quick_spec,
@@ -76,3 +79,20 @@ def test_a_shortfall_study_s_misses_count_at_their_budget_in_the_tables(tmp_path
     assert not seed.reached and cell.budget == 256  # NP does not balance in 256 steps
     assert seed.value is not None and seed.value > seed.n_exp + seed.n_rol + 256  # the shortfall's extra
     assert cell.penalised() == [seed.n_exp + seed.n_rol + 256]
+
+
+def test_the_best_trial_of_a_search_with_sampler_options_is_re_evaluated(tmp_path: Path, quick_spec,
+                                                                         cache_dir: Path) -> None:
+    """A search's TPE and median-pruner options (``table1.sh``'s searches) are not carried into the
+    re-evaluation, whose sampler is random: RandomSampler has no ``n_startup_trials``."""
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    spec = dataclasses.replace(quick_spec(method="np", budget=256), sampler="tpe",
+                               sampler_options={"n_startup_trials": 4}, pruner="median",
+                               pruner_options={"n_warmup_steps": 512})
+    create_study("ip-np-search", spec, storage_url=url, cache_dir=cache_dir)
+    run_worker("ip-np-search", url, n_trials=1, cache_dir=cache_dir)
+    assert plan_reevaluations(url, seeds=(1000,)) == ["ip-np-search.reeval-t0"]
+    reeval = StudySpec.from_dict(optuna.load_study(study_name="ip-np-search.reeval-t0", storage=url)
+                                 .user_attrs["acpstudy.spec"])
+    assert (reeval.sampler, reeval.sampler_options, reeval.pruner, reeval.pruner_options) == ("random", {}, "none", {})
+    assert reeval.seeds == (1000,) and reeval.purpose == "reeval"
