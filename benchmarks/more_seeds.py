@@ -1,0 +1,85 @@
+"""Give a one-trial study more seeds, keeping the seeds it finished (issue 15: NP's one-seed rule).
+
+Where the paper's NP missed G_tar within 1e6 steps the default pass runs NP on one seed; where
+ours then reaches, the rule no longer applies and the cell needs 3 seeds (Swimmer, Walker2d). A
+study's seeds cannot change (its trials would mean different things), so this deletes the study
+and creates it again with the new seeds: its one trial (the default configuration) becomes the
+new study's waiting trial 0, carrying the finished seeds (``acpstudy.study.retry.carried_seeds``,
+what a stopped trial's retry keeps), so that the next ``study run`` (``benchmarks/table1.sh``)
+runs only the missing seeds. The objective reuses them only under the same pipeline configuration.
+
+Everything is checked before the study is deleted; a study that is not of this shape (one
+COMPLETE trial, no other) is refused with a one-line error, and nothing is changed.
+
+    .venv/bin/python benchmarks/more_seeds.py --storage sqlite:///runs/table1.db --study Walker2d-v5-np --seeds 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+import optuna
+from optuna.trial import TrialState
+
+from acpstudy.objectives import RESUMED_ATTR
+from acpstudy.study.retry import carried_seeds
+from acpstudy.study.service import create_study
+from acpstudy.study.spec import StudySpec
+
+SPEC_ATTR = "acpstudy.spec"
+
+
+def more_seeds(storage: str, name: str, n_seeds: int) -> str:
+    """Recreate study ``name`` with seeds 0..n_seeds-1, its finished seeds carried; returns a summary."""
+    try:
+        study = optuna.load_study(study_name=name, storage=storage)
+    except KeyError:
+        raise SystemExit(f"more_seeds: no study {name!r} in {storage}") from None
+    spec = StudySpec.from_dict(study.user_attrs[SPEC_ATTR])
+    trials = study.get_trials(deepcopy=True)
+    if len(trials) != 1 or trials[0].state != TrialState.COMPLETE:
+        raise SystemExit(f"more_seeds: study {name!r} has {len(trials)} trial(s) "
+                         f"({', '.join(t.state.name for t in trials)}), not one COMPLETE trial")
+    old = trials[0]
+    seeds = tuple(range(n_seeds))
+    if not set(spec.seeds) < set(seeds):
+        raise SystemExit(f"more_seeds: seeds {list(seeds)} do not extend the study's {list(spec.seeds)}")
+    carried = carried_seeds(old)
+    if carried is None:
+        raise SystemExit(f"more_seeds: trial {old.number} of {name!r} has no finished seeds to carry")
+    carried["from_study"] = f"{name} with seeds {list(spec.seeds)}, recreated with seeds {list(seeds)}"
+    new_spec = dataclasses.replace(spec, seeds=seeds)  # validates before anything is deleted
+    keep = {k: study.user_attrs[k] for k in study.user_attrs if k != SPEC_ATTR}
+    optuna.delete_study(study_name=name, storage=storage)
+    new, _ = create_study(name, new_spec, storage_url=storage, build_expert=False)
+    for key, value in keep.items():  # the expert, the demonstrations, the artifact location, provenance
+        if key not in new.user_attrs:
+            new.set_user_attr(key, value)
+    waiting = new.get_trials(deepcopy=False, states=(TrialState.WAITING,))
+    if waiting:
+        new._storage.set_trial_user_attr(waiting[0]._trial_id, RESUMED_ATTR, carried)
+    else:  # a study without a search space enqueues no default trial: enqueue the old one's parameters
+        new.add_trial(optuna.create_trial(state=TrialState.WAITING, params=old.params,
+                                          distributions=old.distributions,
+                                          user_attrs={"origin": old.user_attrs.get("origin", "default configuration"),
+                                                      RESUMED_ATTR: carried},
+                                          system_attrs={k: v for k, v in old.system_attrs.items()
+                                                        if k == "fixed_params"}))
+    return (f"{name}: seeds {list(spec.seeds)} -> {list(seeds)}; trial 0 waits with "
+            f"{len(carried['per_seed'])} finished seed(s) carried")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--storage", required=True)
+    parser.add_argument("--study", required=True)
+    parser.add_argument("--seeds", type=int, default=3, help="the new seed count (seeds 0..N-1; default 3)")
+    args = parser.parse_args(argv)
+    print(more_seeds(args.storage, args.study, args.seeds))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
