@@ -88,7 +88,7 @@ class MethodResult(SeedSummary):
     source: str  #: the study the per-seed records come from (tuning or re-evaluation)
     params: dict[str, Any] = field(default_factory=dict)
     target: float | None = None  #: G_tar of the study
-    trials: int = 1  #: COMPLETE trials of the tuning study (the search the best one came from)
+    trials: int = 1  #: finished (COMPLETE, PRUNED) trials of the tuning study the best one came from
     budget: int | None = None  #: the study's fine-tuning budget per seed
 
     def penalised(self) -> list[float] | None:
@@ -199,7 +199,7 @@ def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Coll
     if not specs:
         out.problems.append(f"no acpstudy studies in {out.storage}")
     reevals = {name: spec for name, spec in specs.items() if spec.purpose == "reeval"}
-    searched: dict[tuple[str, str], int] = {}  # COMPLETE trials of every tuning study of a cell
+    searched: dict[tuple[str, str], int] = {}  # finished trials of every tuning study of a cell
     for name, spec in sorted(specs.items()):
         study = optuna.load_study(study_name=name, storage=storage)
         if spec.purpose == "sweep":
@@ -255,7 +255,7 @@ def _method_result(storage: Any, study: optuna.Study, spec: StudyInfo, best: Fro
         task=spec.task, method=spec.method, study=name, trial=best.number, per_seed=per_seed,
         curves=_curves(trial, f"study {source}", problems), reevaluated=reevaluated, source=source,
         params=dict(best.user_attrs.get("params", best.params)), target=spec.target,
-        trials=trial_counts(study).get(TrialState.COMPLETE, 0), budget=spec.budget,
+        trials=sum(trial_counts(study).get(s, 0) for s in (TrialState.COMPLETE, TrialState.PRUNED)), budget=spec.budget,
     )
 
 

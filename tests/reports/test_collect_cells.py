@@ -24,6 +24,11 @@ def test_a_search_beside_the_default_pass_counts_in_the_cells_trials(tmp_path: P
     cell = collect(url).results[("InvertedPendulum-v5", "np")]
     assert cell.trials == 3  # 1 + 2, not the chosen study's own count
     assert cell.study in ("ip-np", "ip-np-search") and not cell.reevaluated
+    search = optuna.load_study(study_name="ip-np-search", storage=url)
+    done = search.trials[0]  # a pruned trial was given to the search too: it counts
+    search.add_trial(optuna.create_trial(state=optuna.trial.TrialState.PRUNED, params=done.params,
+                                         distributions=done.distributions, intermediate_values={256: 1.0}))
+    assert collect(url).results[("InvertedPendulum-v5", "np")].trials == 4
 
 
 def test_a_study_that_ran_to_another_g_tar_is_left_out_of_its_task_s_row(tmp_path: Path, quick_spec,
