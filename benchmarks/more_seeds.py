@@ -24,11 +24,10 @@ import optuna
 from optuna.trial import TrialState
 
 from acpstudy.objectives import RESUMED_ATTR
+from acpstudy.study.names import SPEC_ATTR
 from acpstudy.study.retry import carried_seeds
 from acpstudy.study.service import create_study
 from acpstudy.study.spec import StudySpec
-
-SPEC_ATTR = "acpstudy.spec"
 
 
 def more_seeds(storage: str, name: str, n_seeds: int) -> str:
@@ -49,6 +48,9 @@ def more_seeds(storage: str, name: str, n_seeds: int) -> str:
     carried = carried_seeds(old)
     if carried is None:
         raise SystemExit(f"more_seeds: trial {old.number} of {name!r} has no finished seeds to carry")
+    if not (spec.default_trial and spec.sampler != "grid" and spec.space.dimensions):
+        raise SystemExit(f"more_seeds: study {name!r} does not start from its default configuration, "
+                         "so a recreated study would have no trial 0 to carry the seeds")
     carried["from_study"] = f"{name} with seeds {list(spec.seeds)}, recreated with seeds {list(seeds)}"
     new_spec = dataclasses.replace(spec, seeds=seeds)  # validates before anything is deleted
     keep = {k: study.user_attrs[k] for k in study.user_attrs if k != SPEC_ATTR}
@@ -57,16 +59,9 @@ def more_seeds(storage: str, name: str, n_seeds: int) -> str:
     for key, value in keep.items():  # the expert, the demonstrations, the artifact location, provenance
         if key not in new.user_attrs:
             new.set_user_attr(key, value)
-    waiting = new.get_trials(deepcopy=False, states=(TrialState.WAITING,))
-    if waiting:
-        new._storage.set_trial_user_attr(waiting[0]._trial_id, RESUMED_ATTR, carried)
-    else:  # a study without a search space enqueues no default trial: enqueue the old one's parameters
-        new.add_trial(optuna.create_trial(state=TrialState.WAITING, params=old.params,
-                                          distributions=old.distributions,
-                                          user_attrs={"origin": old.user_attrs.get("origin", "default configuration"),
-                                                      RESUMED_ATTR: carried},
-                                          system_attrs={k: v for k, v in old.system_attrs.items()
-                                                        if k == "fixed_params"}))
+    (waiting,) = new.get_trials(deepcopy=False, states=(TrialState.WAITING,))  # create_study's default trial
+    # Optuna has no public call that sets a waiting trial's attribute
+    new._storage.set_trial_user_attr(waiting._trial_id, RESUMED_ATTR, carried)
     return (f"{name}: seeds {list(spec.seeds)} -> {list(seeds)}; trial 0 waits with "
             f"{len(carried['per_seed'])} finished seed(s) carried")
 
