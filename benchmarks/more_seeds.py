@@ -8,8 +8,11 @@ new study's waiting trial 0, carrying the finished seeds (``acpstudy.study.retry
 what a stopped trial's retry keeps), so that the next ``study run`` (``benchmarks/table1.sh``)
 runs only the missing seeds. The objective reuses them only under the same pipeline configuration.
 
-Everything is checked before the study is deleted; a study that is not of this shape (one
-COMPLETE trial, no other) is refused with a one-line error, and nothing is changed.
+The study's FAIL trials (attempts of a stopped or dead worker, which the COMPLETE one retried) are
+added back after the waiting trial, unchanged with their times, so that ``benchmarks/study_cost.py``
+still counts the compute they lost. Everything is checked before the study is deleted; a study
+that is not of this shape (one COMPLETE trial, any others FAIL) is refused with a one-line error,
+and nothing is changed.
 
     .venv/bin/python benchmarks/more_seeds.py --storage sqlite:///runs/table1.db --study Walker2d-v5-np --seeds 3
 """
@@ -38,10 +41,13 @@ def more_seeds(storage: str, name: str, n_seeds: int) -> str:
         raise SystemExit(f"more_seeds: no study {name!r} in {storage}") from None
     spec = StudySpec.from_dict(study.user_attrs[SPEC_ATTR])
     trials = study.get_trials(deepcopy=True)
-    if len(trials) != 1 or trials[0].state != TrialState.COMPLETE:
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    failed = [t for t in trials if t.state == TrialState.FAIL]
+    if len(complete) != 1 or len(complete) + len(failed) != len(trials):
         raise SystemExit(f"more_seeds: study {name!r} has {len(trials)} trial(s) "
-                         f"({', '.join(t.state.name for t in trials)}), not one COMPLETE trial")
-    old = trials[0]
+                         f"({', '.join(t.state.name for t in trials)}), not one COMPLETE trial "
+                         "and failed attempts")
+    (old,) = complete
     seeds = tuple(range(n_seeds))
     if not set(spec.seeds) < set(seeds):
         raise SystemExit(f"more_seeds: seeds {list(seeds)} do not extend the study's {list(spec.seeds)}")
@@ -62,8 +68,11 @@ def more_seeds(storage: str, name: str, n_seeds: int) -> str:
     (waiting,) = new.get_trials(deepcopy=False, states=(TrialState.WAITING,))  # create_study's default trial
     # Optuna has no public call that sets a waiting trial's attribute
     new._storage.set_trial_user_attr(waiting._trial_id, RESUMED_ATTR, carried)
+    for trial in failed:  # numbered after the waiting trial; their times and attributes as they were
+        new.add_trial(trial)
+    kept = f"; {len(failed)} failed attempt(s) kept" if failed else ""
     return (f"{name}: seeds {list(spec.seeds)} -> {list(seeds)}; trial 0 waits with "
-            f"{len(carried['per_seed'])} finished seed(s) carried")
+            f"{len(carried['per_seed'])} finished seed(s) carried{kept}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -64,9 +64,9 @@ STORAGE=sqlite:///$WORK
 # tasks whose paper NP did not reach G_tar within 1e6 steps: one NP seed (not Pusher: our NP reaches
 # its measured target at 112k, acpstudy/reference/measured_targets.csv; not Swimmer: ours reached
 # at 188k on its first seed, so 3 seeds, 2026-12-20; not Walker2d: ours reached at 754k on its
-# first seed, so 3 seeds, 2026-12-20)
-NP_ONE_SEED=${NP_ONE_SEED:-"Humanoid-v5 HalfCheetah-v5 FetchPush-v4 FetchPickAndPlace-v4 FetchSlide-v4 \
-FetchReach-v4"}
+# first seed, so 3 seeds, 2026-12-20; not HalfCheetah: ours reached at 698k on its first seed, so
+# 3 seeds, 2026-12-20)
+NP_ONE_SEED=${NP_ONE_SEED:-"Humanoid-v5 FetchPush-v4 FetchPickAndPlace-v4 FetchSlide-v4 FetchReach-v4"}
 PPO=ppo.learning_rate,ppo.n_steps,ppo.n_epochs,ppo.clip_range
 BC=bc.learning_rate,bc.epochs
 mkdir -p runs "$(dirname "$COMMITTED")"

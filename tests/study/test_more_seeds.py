@@ -42,13 +42,35 @@ def test_the_finished_seed_is_kept_and_only_the_new_one_runs(tmp_path: Path, qui
     assert after.params == before.params
 
 
+def test_failed_attempts_are_kept_with_their_times(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
+    """A trial retried after its worker stopped leaves a FAIL trial beside the COMPLETE one; it
+    comes back unchanged after the waiting trial (study_cost.py counts the compute it lost)."""
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    create_study("ip-np", quick_spec(method="np", budget=256), storage_url=url, cache_dir=cache_dir)
+    run_worker("ip-np", url, n_trials=1, cache_dir=cache_dir)
+    study = optuna.load_study(study_name="ip-np", storage=url)
+    (done,) = study.trials
+    study.add_trial(optuna.trial.create_trial(
+        state=TrialState.FAIL, params=done.params, distributions=done.distributions,
+        user_attrs={"worker": "vm:1:0", "wall_seconds": 12.5}, system_attrs={"retry_history": [0]}))
+    (failed,) = study.get_trials(states=(TrialState.FAIL,))
+    message = _script().more_seeds(url, "ip-np", 2)
+    assert message.endswith("1 finished seed(s) carried; 1 failed attempt(s) kept")
+    new = optuna.load_study(study_name="ip-np", storage=url).trials
+    assert [t.state for t in new] == [TrialState.WAITING, TrialState.FAIL]
+    kept = new[1]
+    assert kept.user_attrs == failed.user_attrs and kept.system_attrs == failed.system_attrs
+    assert (kept.datetime_start, kept.datetime_complete) == (failed.datetime_start, failed.datetime_complete)
+    assert kept.params == failed.params
+
+
 def test_a_study_not_of_that_shape_is_refused_and_left_as_it_was(tmp_path: Path, quick_spec,
                                                                   cache_dir: Path) -> None:
     url = f"sqlite:///{tmp_path / 's.db'}"
     for name, trials in (("two", 2), ("one", 1)):
         create_study(name, quick_spec(method="np", budget=256), storage_url=url, cache_dir=cache_dir)
         run_worker(name, url, n_trials=trials, cache_dir=cache_dir)
-    with pytest.raises(SystemExit, match="has 2 trial\\(s\\) \\(COMPLETE, COMPLETE\\), not one COMPLETE trial"):
+    with pytest.raises(SystemExit, match=r"has 2 trial\(s\) \(COMPLETE, COMPLETE\), not one COMPLETE trial and"):
         _script().more_seeds(url, "two", 3)
     with pytest.raises(SystemExit, match="seeds \\[0\\] do not extend the study's \\[0\\]"):
         _script().more_seeds(url, "one", 1)
