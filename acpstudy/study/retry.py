@@ -58,26 +58,35 @@ class RetryStaleTrial:
     def __init__(self, *, max_retry: int | None, grace_period: int | None = None) -> None:
         self.max_retry, self.grace_period = max_retry, grace_period
 
-    def __call__(self, study: optuna.Study, trial: FrozenTrial, *, reason: str | None = None) -> None:
+    def __call__(self, study: optuna.Study, trial: FrozenTrial, *, reason: str | None = None,
+                 stopped: bool = False) -> None:
+        """Re-enqueue ``trial``. ``stopped``: its worker was stopped on purpose, which is recorded
+        in ``stopped_trials`` and not counted against ``max_retry``, so a long run stopped and
+        resumed session after session is still retried when a worker then dies."""
         history = [*trial.system_attrs.get("retry_history", []), trial.number]
+        stops = [*trial.system_attrs.get("stopped_trials", []), *([trial.number] if stopped else [])]
         original = trial.system_attrs.get("failed_trial", trial.number)
         worker = trial.user_attrs.get("worker", "?")
         why = reason or f"no heartbeat for {self.grace_period} s (its worker {worker} died?)"
-        if self.max_retry is not None and len(history) > self.max_retry:
-            log.warning("trial %d of %s failed: %s; not retried (retried %d times already)",
-                        trial.number, study.study_name, why, self.max_retry)
+        deaths = len(history) - len(stops)
+        if self.max_retry is not None and deaths > self.max_retry:
+            log.warning("trial %d of %s failed: %s; not retried (its workers died %d times)",
+                        trial.number, study.study_name, why, deaths)
             return
         user_attrs = {k: v for k, v in trial.user_attrs.items() if k not in RESULT_ATTRS}
         carried = carried_seeds(trial)
         if carried is not None:
             user_attrs[RESUMED_ATTR] = carried
-        system_attrs = {"failed_trial": original, "retry_history": history}
+        system_attrs: dict[str, Any] = {"failed_trial": original, "retry_history": history}
+        if stops:
+            system_attrs["stopped_trials"] = stops
         if "fixed_params" in trial.system_attrs:
             system_attrs["fixed_params"] = trial.system_attrs["fixed_params"]
         study.add_trial(optuna.create_trial(state=TrialState.WAITING, params=trial.params,
                                             distributions=trial.distributions, user_attrs=user_attrs,
                                             system_attrs=system_attrs))
         kept = "" if carried is None else f"; it keeps the {len(carried['per_seed'])} seed(s) that finished"
-        log.warning("trial %d of %s marked FAIL and re-enqueued (retry %d of %s): %s%s", trial.number,
-                    study.study_name, len(history), self.max_retry if self.max_retry is not None else "unlimited",
-                    why, kept)
+        count = "after a stop" if stopped else (
+            f"retry {deaths} of {self.max_retry if self.max_retry is not None else 'unlimited'}")
+        log.warning("trial %d of %s marked FAIL and re-enqueued (%s): %s%s", trial.number,
+                    study.study_name, count, why, kept)

@@ -212,10 +212,11 @@ def _requeue_interrupted(study: optuna.Study, storage: BaseStorage, current: lis
     """The trial this worker ran, failed if a stop left it RUNNING, and re-enqueued. Through the
     storage's public API: the study's trials are not loaded (thousands, with their curves).
 
-    A deliberate stop re-enqueues it however often it was stopped before: ``max_retry`` bounds
-    the retries of trials whose workers die (a trial that keeps killing them), not the stops of a
-    long run that resumes. Counted against it, the fourth stop of one trial left a study of one
-    trial without it, and the next worker sampled another configuration in its place."""
+    A deliberate stop re-enqueues it however often it was stopped before, and is recorded as a
+    stop: ``max_retry`` bounds the retries of trials whose workers die (a trial that keeps killing
+    them), not the stops of a long run that resumes. Counted against it, the fourth stop of one
+    trial left a study of one trial without it, and the next worker sampled another configuration
+    in its place; so did one death after three stops, until stops were told apart."""
     if not current:
         return
     study_id = storage.get_study_id_from_name(study.study_name)
@@ -226,7 +227,7 @@ def _requeue_interrupted(study: optuna.Study, storage: BaseStorage, current: lis
         storage.set_trial_state_values(trial_id, TrialState.FAIL)
         trial = storage.get_trial(trial_id)
     if trial.state == TrialState.FAIL:
-        RetryStaleTrial(max_retry=None)(study, trial, reason=f"its worker was stopped by {reason}")
+        RetryStaleTrial(max_retry=None)(study, trial, reason=f"its worker was stopped by {reason}", stopped=True)
 
 
 def _log_trial(worker_index: int, trial: FrozenTrial) -> None:
