@@ -130,6 +130,10 @@ def table(rows: list[Row], missing: list[str]) -> str:
     for r in rows:
         kinds.setdefault(r.kind, []).append(r.task)
     summary = [f"* **{k}** ({len(v)}): {', '.join(v)}" for k, v in kinds.items()]
+    no_ev = [r.task for r in rows if r.ev is None]
+    if no_ev:  # validation_split holds out whole episodes; one rollout episode leaves none
+        summary += ["", f"Critic EV blank ({', '.join(no_ev)}): none recorded. Whole episodes are held out, "
+                    "so rollouts of a single episode (n_rol at most T, no early end) leave none."]
     return "\n".join([__doc__.split("\n\n")[0], "", *lines, "", *summary]) + "\n"
 
 
