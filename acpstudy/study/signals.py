@@ -8,7 +8,7 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["hold_stop_signals", "release_stop_signals", "sigterm_as_interrupt", "stop_signals_ignored"]
+__all__ = ["hold_stop_signals", "release_stop_signals", "sigterm_as_interrupt", "stop_once", "stop_signals_ignored"]
 
 
 @contextlib.contextmanager
@@ -29,6 +29,30 @@ def sigterm_as_interrupt() -> Iterator[None]:
 
 
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+@contextlib.contextmanager
+def stop_once() -> Iterator[None]:
+    """SIGINT and SIGTERM stop a worker once: the first raises KeyboardInterrupt, later ones are
+    ignored until the context ends. A second signal (``study run`` forwards SIGTERM, and a user's
+    ``pkill`` reaches the worker too) landed in Optuna's ``tell`` after the first had interrupted
+    the objective; Optuna then raised UnboundLocalError, the worker never re-enqueued its trial,
+    and the trial stayed RUNNING until a heartbeat check counted it as a dead worker's."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: Any) -> None:
+        for s in _STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+    previous = {s: signal.signal(s, handler) for s in _STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def hold_stop_signals() -> set[int | signal.Signals] | None:

@@ -31,7 +31,7 @@ from ..storage.queries import trial_counts
 from .artifacts import ensure_expert, study_artifact_location, study_demonstrations
 from .retry import RetryStaleTrial, fail_stale_trials
 from .service import load_spec, name_the_objective, open_study_storage
-from .signals import hold_stop_signals, release_stop_signals, sigterm_as_interrupt, stop_signals_ignored
+from .signals import hold_stop_signals, release_stop_signals, stop_once, stop_signals_ignored
 from .spec import make_pruner, make_sampler
 from .status import find_study
 
@@ -171,7 +171,7 @@ def run_worker(
         trial.set_user_attr("sampler_seed", sampler_seed)
         return objective(trial)
 
-    with sigterm_as_interrupt():
+    with stop_once():
         try:
             while True:
                 fail_stale_trials(study)
