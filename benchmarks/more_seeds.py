@@ -9,10 +9,10 @@ what a stopped trial's retry keeps), so that the next ``study run`` (``benchmark
 runs only the missing seeds. The objective reuses them only under the same pipeline configuration.
 
 The study's FAIL trials (attempts of a stopped or dead worker, which the COMPLETE one retried) are
-added back after the waiting trial, unchanged with their times, so that ``benchmarks/study_cost.py``
-still counts the compute they lost. Everything is checked before the study is deleted; a study
-that is not of this shape (one COMPLETE trial, any others FAIL) is refused with a one-line error,
-and nothing is changed.
+added back after the waiting trial, unchanged with their times, and the replaced trial's run time
+is carried as ``elapsed_seconds``, so that ``benchmarks/study_cost.py`` still counts what they ran.
+Everything is checked before the study is deleted; a study that is not of this shape (one COMPLETE
+trial, any others FAIL) is refused with a one-line error, and nothing is changed.
 
     .venv/bin/python benchmarks/more_seeds.py --storage sqlite:///runs/table1.db --study Walker2d-v5-np --seeds 3
 """
@@ -58,6 +58,8 @@ def more_seeds(storage: str, name: str, n_seeds: int) -> str:
         raise SystemExit(f"more_seeds: study {name!r} does not start from its default configuration, "
                          "so a recreated study would have no trial 0 to carry the seeds")
     carried["from_study"] = f"{name} with seeds {list(spec.seeds)}, recreated with seeds {list(seeds)}"
+    if old.datetime_start is not None and old.datetime_complete is not None:  # its times go with it
+        carried["elapsed_seconds"] = (old.datetime_complete - old.datetime_start).total_seconds()
     new_spec = dataclasses.replace(spec, seeds=seeds)  # validates before anything is deleted
     keep = {k: study.user_attrs[k] for k in study.user_attrs if k != SPEC_ATTR}
     optuna.delete_study(study_name=name, storage=storage)
