@@ -8,7 +8,7 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["hold_stop_signals", "release_stop_signals", "sigterm_as_interrupt", "stop_once", "stop_signals_ignored"]
+__all__ = ["StopGate", "sigterm_as_interrupt", "stop_once", "stop_signals_ignored"]
 
 
 @contextlib.contextmanager
@@ -31,43 +31,63 @@ def sigterm_as_interrupt() -> Iterator[None]:
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
+class StopGate:
+    """A worker's stop: the first SIGINT or SIGTERM raises KeyboardInterrupt, later ones are ignored
+    (:func:`stop_once`), and between :meth:`hold` and :meth:`release` a stop waits, to be raised by
+    :meth:`release`: where an interrupt would lose a trial, between Optuna popping it (RUNNING in
+    the storage) and the objective learning its number, and inside Optuna's ``tell``.
+
+    Held in Python, not with ``pthread_sigmask``: a mask holds a signal back from the main thread
+    only, and the kernel hands a process's signal to any thread that does not block it (Optuna's
+    heartbeat thread, torch's threads), whose C handler then has the main thread raise anyway."""
+
+    def __init__(self) -> None:
+        self.holding = False
+        self.pending: str | None = None  #: the signal that came while holding
+        self.stopped = False
+
+    def handler(self, signum: int, _frame: Any) -> None:
+        if self.stopped:
+            return
+        name = signal.Signals(signum).name
+        if self.holding:
+            self.pending = name
+            return
+        self._stop(name)
+
+    def hold(self) -> None:
+        self.holding = True
+
+    def release(self) -> None:
+        """Stop holding; raise the stop that came meanwhile."""
+        self.holding = False
+        if self.pending is not None and not self.stopped:
+            name, self.pending = self.pending, None
+            self._stop(name)
+
+    def _stop(self, name: str) -> None:
+        self.stopped = True
+        raise KeyboardInterrupt(f"signal {name}")
+
+
 @contextlib.contextmanager
-def stop_once() -> Iterator[None]:
-    """SIGINT and SIGTERM stop a worker once: the first raises KeyboardInterrupt, later ones are
-    ignored until the context ends. A second signal (``study run`` forwards SIGTERM, and a user's
-    ``pkill`` reaches the worker too) landed in Optuna's ``tell`` after the first had interrupted
-    the objective; Optuna then raised UnboundLocalError, the worker never re-enqueued its trial,
-    and the trial stayed RUNNING until a heartbeat check counted it as a dead worker's."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
+def stop_once(gate: StopGate | None = None) -> Iterator[StopGate]:
+    """SIGINT and SIGTERM stop a worker once, through ``gate`` (:class:`StopGate`): the first raises
+    KeyboardInterrupt, later ones are ignored until the context ends. A second signal (``study
+    run`` forwards SIGTERM, and a user's ``pkill`` reaches the worker too) landed in Optuna's
+    ``tell`` after the first had interrupted the objective; Optuna then raised UnboundLocalError,
+    the worker never re-enqueued its trial, and the trial stayed RUNNING until a heartbeat check
+    counted it as a dead worker's."""
+    gate = gate or StopGate()
+    if threading.current_thread() is not threading.main_thread():  # only the main thread has handlers
+        yield gate
         return
-
-    def handler(signum: int, _frame: Any) -> None:
-        for s in _STOP_SIGNALS:
-            signal.signal(s, signal.SIG_IGN)
-        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
-
-    previous = {s: signal.signal(s, handler) for s in _STOP_SIGNALS}
+    previous = {s: signal.signal(s, gate.handler) for s in _STOP_SIGNALS}
     try:
-        yield
+        yield gate
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-
-
-def hold_stop_signals() -> set[int | signal.Signals] | None:
-    """Hold SIGINT/SIGTERM back until :func:`release_stop_signals`: between Optuna popping a
-    trial (RUNNING in the storage) and the objective learning its number, an interrupt would
-    leave that trial RUNNING and unknown to the worker."""
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
-        return None
-    return signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-
-
-def release_stop_signals(previous: set[int | signal.Signals] | None) -> None:
-    """Deliver what was held back (a KeyboardInterrupt is raised here)."""
-    if previous is not None:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 @contextlib.contextmanager

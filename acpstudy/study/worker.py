@@ -11,7 +11,6 @@ from __future__ import annotations
 import logging
 import os
 import platform
-import signal
 import time
 import zlib
 from dataclasses import dataclass
@@ -31,7 +30,7 @@ from ..storage.queries import trial_counts
 from .artifacts import ensure_expert, study_artifact_location, study_demonstrations
 from .retry import RetryStaleTrial, fail_stale_trials
 from .service import load_spec, name_the_objective, open_study_storage
-from .signals import hold_stop_signals, release_stop_signals, stop_once, stop_signals_ignored
+from .signals import StopGate, stop_once, stop_signals_ignored
 from .spec import make_pruner, make_sampler
 from .status import find_study
 
@@ -152,7 +151,7 @@ def run_worker(
     )
     ran = 0
     current: list[int] = []  # the number of the trial this worker runs (or last ran)
-    held: list[set[int | signal.Signals] | None] = [None]
+    gate = StopGate()
     failed: list[FrozenTrial] = []  # this worker's failed trials since its last success
 
     def remember(study: optuna.Study, trial: FrozenTrial) -> None:
@@ -162,16 +161,17 @@ def run_worker(
     def objective_with_number(trial: optuna.Trial) -> float:
         current[:] = [trial.number]
         try:
-            release_stop_signals(held[0])  # a stop that came while Optuna popped the trial lands here
+            gate.release()  # a stop that came while Optuna popped the trial lands here
         except KeyboardInterrupt:
             trial.set_user_attr("failure", INTERRUPTED)
             raise
-        finally:
-            held[0] = None
         trial.set_user_attr("sampler_seed", sampler_seed)
-        return objective(trial)
+        try:
+            return objective(trial)
+        finally:  # a stop inside Optuna's tell left the trial RUNNING (UnboundLocalError): it lands after
+            gate.hold()
 
-    with stop_once():
+    with stop_once(gate):
         try:
             while True:
                 fail_stale_trials(study)
@@ -184,15 +184,14 @@ def run_worker(
                     time.sleep(poll_seconds)  # the last trials run elsewhere; stay in case one dies
                     continue
                 study.only_waiting = target is not None and finished + busy + waiting >= target
-                held[0] = hold_stop_signals()
+                gate.hold()
                 try:
                     study.optimize(objective_with_number, n_trials=1, catch=(Exception,), callbacks=[remember],
                                    gc_after_trial=True)
                 except _NoWaitingTrial:
                     continue  # look again: the study may be complete, or a trial may fail and come back
                 finally:
-                    release_stop_signals(held[0])  # the objective never ran (e.g. the sampler raised)
-                    held[0] = None
+                    gate.release()  # the trial is told (or the objective never ran: the sampler raised)
                 ran += 1
                 if max_failures is not None and len(failed) >= max_failures:
                     last = failed[-1]

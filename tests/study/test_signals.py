@@ -24,3 +24,28 @@ def test_a_second_stop_signal_does_not_interrupt_the_first_ones_clean_up() -> No
     assert cleaned
     assert signal.getsignal(signal.SIGTERM) is before
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_stop_inside_optunas_tell_lands_after_it(tmp_path, quick_spec, cache_dir, monkeypatch) -> None:
+    """A SIGTERM after the objective returned, while Optuna tells the storage the trial's value:
+    raised there, Optuna's clean-up fails with UnboundLocalError and leaves the trial RUNNING. The
+    worker holds it back until the trial is told: the trial is COMPLETE, and the worker stops."""
+    import optuna
+    from optuna.study import _optimize
+    from optuna.trial import TrialState
+
+    from acpstudy.study import create_study, run_worker
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    create_study("ip-np", quick_spec(method="np", budget=256), storage_url=url, cache_dir=cache_dir)
+    tell = _optimize._tell_with_warning
+
+    def tell_with_a_stop(**kwargs):  # type: ignore[no-untyped-def]
+        os.kill(os.getpid(), signal.SIGTERM)
+        return tell(**kwargs)
+
+    monkeypatch.setattr(_optimize, "_tell_with_warning", tell_with_a_stop)
+    report = run_worker("ip-np", url, n_trials=3, cache_dir=cache_dir)
+    assert report.interrupted and report.trials == 0  # stopped before it counted the trial it ran
+    (trial,) = optuna.load_study(study_name="ip-np", storage=url).trials
+    assert trial.state == TrialState.COMPLETE
