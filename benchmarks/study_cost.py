@@ -158,8 +158,10 @@ def main(argv: list[str] | None = None) -> None:
             continue
         info = StudyInfo.read(raw, summary.user_attrs.get("acpstudy.task"))
         kind = info.method if info.purpose == "tune" else f"{info.method} ({info.purpose})"
-        rows[(info.task, kind)] = study_rows(optuna.load_study(study_name=summary.study_name, storage=storage),
-                                             heartbeats)
+        row = rows.setdefault((info.task, kind), defaultdict(float))  # e.g. a search beside the default pass
+        for key, value in study_rows(optuna.load_study(study_name=summary.study_name, storage=storage),
+                                     heartbeats).items():
+            row[key] = max(row[key], value) if key == "in progress" else row[key] + value
     unmatched = []
     for folder, seconds in held.items():  # a checkpoint belongs to the one study in progress of its task and method
         match = [r for (task, kind), r in rows.items() if r["in progress"] and folder.startswith(f"{task}-{kind}-seed")]

@@ -75,12 +75,16 @@ def test_a_recreated_study_keeps_the_replaced_trials_run_time(tmp_path: Path, qu
     assert row["worked"] >= row["compute"] > seed0
 
 
-def test_checkpoints_count_in_flight_for_the_study_in_progress(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
+def test_checkpoints_count_in_flight_and_studies_of_one_method_add_up(tmp_path: Path, quick_spec,
+                                                                      cache_dir: Path) -> None:
     cost, more = _script("study_cost"), _script("more_seeds")
     url = f"sqlite:///{tmp_path / 's.db'}"
     create_study("ip-np", quick_spec(method="np", budget=256), storage_url=url, cache_dir=cache_dir)
     run_worker("ip-np", url, n_trials=1, cache_dir=cache_dir)
     more.more_seeds(url, "ip-np", 2)
+    # a second study of the same task and method (a search beside the default pass): one row for both
+    create_study("ip-np-search", quick_spec(method="np", budget=256), storage_url=url, cache_dir=cache_dir)
+    run_worker("ip-np-search", url, n_trials=1, cache_dir=cache_dir)
     folder = tmp_path / "checkpoints" / "InvertedPendulum-v5-np-seed1-0123456789abcdef"
     folder.mkdir(parents=True)
     (folder / "state.json").write_text(json.dumps({"wall_seconds": 1800.0, "steps": 128}))
@@ -92,5 +96,6 @@ def test_checkpoints_count_in_flight_for_the_study_in_progress(tmp_path: Path, q
     (line,) = [x for x in out.read_text().splitlines() if x.startswith("| InvertedPendulum-v5 | np")]
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert cells[1] == "np *" and cells[7] == "0.50"  # in flight: the checkpoint's half hour
+    assert (cells[2], cells[3]) == ("1", "2")  # the search's trial; its seed and the one carried
     assert out.read_text().splitlines()[-1] == (
         "Checkpoints of no single study in progress (not counted): Hopper-v5-np-seed0-0123456789abcdef.")
