@@ -170,8 +170,8 @@ def main(argv: list[str] | None = None) -> None:
         else:
             unmatched.append(folder)
     lines = ["Cost of the studies in the storage: environment steps of the finished seeds (n_tot, a missed seed at its "
-             "budget; a study in progress marked *), evaluation steps (not counted by the paper), and compute time "
-             "(`benchmarks/study_cost.py`: compute = the finished seeds, in flight = held by checkpoints, lost = "
+             "budget; * a row holding a study in progress), evaluation steps (not counted by the paper), and compute "
+             "time (`benchmarks/study_cost.py`: compute = the finished seeds, in flight = held by checkpoints, lost = "
              "the trials' run time beyond both).", "",
              "| task | study | trials (COMPLETE, PRUNED) | seed runs | steps (M) | eval steps (M) | compute (h) | "
              "in flight (h) | failed | lost (h) |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
