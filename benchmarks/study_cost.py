@@ -42,31 +42,29 @@ from acpstudy.storage import open_storage
 from acpstudy.study.names import SPEC_ATTR
 
 
-def last_heartbeats(storage: BaseStorage) -> dict[int, dt.datetime]:
+def last_heartbeats(storage: BaseStorage, trials: Iterable[FrozenTrial]) -> dict[int, dt.datetime]:
     """Trial id -> its last heartbeat (Optuna's ``trial_heartbeats`` table; none in a journal), on
-    the trials' clock. The database stamps heartbeats with its own ``now()`` (UTC in SQLite, the
-    server's zone in PostgreSQL), a trial's times are its worker's local time: the offset is what
-    separates a COMPLETE trial's end from its last beat (seconds), rounded to a quarter hour."""
+    the clock of ``trials``' times. The database stamps heartbeats with its own ``now()`` (UTC in
+    SQLite, the server's zone in PostgreSQL) while a FrozenTrial's times are local: the offset is
+    what separates a COMPLETE trial's end from its last beat (seconds), rounded to a quarter hour."""
     engine = getattr(storage, "engine", None)
     if engine is None:
         return {}
     import sqlalchemy
 
-    query = ("SELECT h.trial_id, h.heartbeat, t.datetime_complete, t.state FROM trial_heartbeats h "
-             "JOIN trials t ON t.trial_id = h.trial_id")
     with engine.connect() as connection:
-        rows = [(int(i), _datetime(h), _datetime(c), str(state)) for i, h, c, state in connection.execute(
-            sqlalchemy.text(query)).all()]
-    gaps = sorted((c - h).total_seconds() for _, h, c, state in rows
-                  if c is not None and h is not None and state == "COMPLETE")
+        beats = {int(i): _naive(h) for i, h in connection.execute(
+            sqlalchemy.text("SELECT trial_id, heartbeat FROM trial_heartbeats")).all() if h is not None}
+    gaps = sorted((t.datetime_complete - beats[t._trial_id]).total_seconds() for t in trials
+                  if t.state == TrialState.COMPLETE and t.datetime_complete and t._trial_id in beats)
     quarter = 900.0
     offset = dt.timedelta(seconds=round(gaps[len(gaps) // 2] / quarter) * quarter if gaps else 0.0)
-    return {i: h + offset for i, h, _, _ in rows if h is not None}
+    return {i: h + offset for i, h in beats.items()}
 
 
-def _datetime(value: Any) -> dt.datetime | None:
-    if value is None or isinstance(value, dt.datetime):
-        return value.replace(tzinfo=None) if value is not None else None
+def _naive(value: Any) -> dt.datetime:
+    if isinstance(value, dt.datetime):
+        return value.replace(tzinfo=None)
     return dt.datetime.fromisoformat(str(value))
 
 
@@ -149,18 +147,19 @@ def main(argv: list[str] | None = None) -> None:
         storage = open_storage(args.storage, heartbeat=False, create=False, write=False)
     except AcpStudyError as exc:
         raise SystemExit(f"study_cost: {exc}") from None
-    heartbeats = last_heartbeats(storage)
-    held = checkpoint_seconds(args.checkpoints)
-    rows: dict[tuple[str, str], dict[str, float]] = {}
+    studies = []
     for summary in storage.get_all_studies():
         raw = summary.user_attrs.get(SPEC_ATTR)
-        if raw is None:
-            continue
-        info = StudyInfo.read(raw, summary.user_attrs.get("acpstudy.task"))
+        if raw is not None:
+            info = StudyInfo.read(raw, summary.user_attrs.get("acpstudy.task"))
+            studies.append((info, optuna.load_study(study_name=summary.study_name, storage=storage)))
+    heartbeats = last_heartbeats(storage, [t for _, study in studies for t in study.get_trials(deepcopy=False)])
+    held = checkpoint_seconds(args.checkpoints)
+    rows: dict[tuple[str, str], dict[str, float]] = {}
+    for info, study in studies:
         kind = info.method if info.purpose == "tune" else f"{info.method} ({info.purpose})"
         row = rows.setdefault((info.task, kind), defaultdict(float))  # e.g. a search beside the default pass
-        for key, value in study_rows(optuna.load_study(study_name=summary.study_name, storage=storage),
-                                     heartbeats).items():
+        for key, value in study_rows(study, heartbeats).items():
             row[key] = max(row[key], value) if key == "in progress" else row[key] + value
     unmatched = []
     for folder, seconds in held.items():  # a checkpoint belongs to the one study in progress of its task and method

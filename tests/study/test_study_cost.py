@@ -42,7 +42,7 @@ def test_a_trial_left_running_ends_at_its_last_heartbeat(tmp_path: Path, quick_s
     study.add_trial(left)
     dead = study.trials[-1]
     storage.record_heartbeat(dead._trial_id)  # its last beat: now, an hour into the trial
-    beats = cost.last_heartbeats(storage)
+    beats = cost.last_heartbeats(storage, study.trials)
     assert set(beats) == {done._trial_id, dead._trial_id}
     own = (done.datetime_complete - done.datetime_start).total_seconds()
     worked = cost.study_rows(study, beats)["worked"] - own
