@@ -93,7 +93,7 @@ def format_status(status: Any) -> str:
         + (", misses ranked by their shortfall" if shortfall else ""),
     ]
     if status.mean_trial_seconds is not None:
-        lines.append(f"time per complete trial: {status.mean_trial_seconds:.1f} s")
+        lines.append(f"time per complete trial: {status.mean_trial_seconds:.1f} s (its seeds' own time)")
     for r in status.running:
         lines.append(f"running: trial {r['number']} for {r['seconds']:.0f} s")
     if status.best is None:

@@ -17,7 +17,7 @@ import optuna
 from optuna.storages import RDBStorage
 from optuna.trial import FrozenTrial, TrialState
 
-__all__ = ["TrialTimes", "best_trial", "trial_counts", "trial_times"]
+__all__ = ["TrialTimes", "best_trial", "complete_trial_seconds", "trial_counts", "trial_times"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,41 @@ def trial_times(study: optuna.Study, states: tuple[TrialState, ...]) -> list[Tri
         TrialTimes(int(n), s if isinstance(s, TrialState) else TrialState[s], _local(start), _local(done))
         for n, s, start, done in rows
     ]
+
+
+def complete_trial_seconds(study: optuna.Study) -> list[float]:
+    """Each COMPLETE trial's time: its seeds' recorded wall time (those a retry carried from a
+    stopped run, and the part of a seed before it resumed from a checkpoint, included), else its
+    start to end. A retried trial's own start to end holds only what it ran itself: a trial of
+    three 1e6-step seeds, two of them carried and one resumed at 848k, is 11 minutes by its times
+    and 2.4 hours of its seeds."""
+    rdb = _rdb(study._storage)
+    if rdb is None:
+        done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+        return [_seconds(t.user_attrs.get("per_seed"), t.datetime_start, t.datetime_complete) for t in done]
+    import json
+
+    import sqlalchemy
+    from optuna.storages._rdb import models
+
+    trials, attrs = models.TrialModel.__table__, models.TrialUserAttributeModel.__table__
+    query = (
+        sqlalchemy.select(trials.c.datetime_start, trials.c.datetime_complete, attrs.c.value_json)
+        .select_from(trials.outerjoin(attrs, (attrs.c.trial_id == trials.c.trial_id) & (attrs.c.key == "per_seed")))
+        .where(trials.c.study_id == study._study_id, trials.c.state == TrialState.COMPLETE)
+        .order_by(trials.c.number)
+    )
+    with rdb.engine.connect() as conn:
+        rows = conn.execute(query).all()
+    return [_seconds(None if v is None else json.loads(v), start, done) for start, done, v in rows]
+
+
+def _seconds(per_seed: Any, start: datetime.datetime | None, done: datetime.datetime | None) -> float:
+    walls = [s.get("wall_seconds") for s in per_seed or [] if isinstance(s, dict)]
+    seconds = sum(v for w in walls if isinstance(w, dict) for v in w.values() if isinstance(v, (int, float)))
+    if seconds > 0:
+        return float(seconds)
+    return (done - start).total_seconds() if start is not None and done is not None else 0.0
 
 
 def best_trial(study: optuna.Study) -> FrozenTrial | None:

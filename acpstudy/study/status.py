@@ -19,7 +19,7 @@ from optuna.trial import TrialState
 
 from ..errors import ConfigError
 from ..storage import open_storage, redact
-from ..storage.queries import best_trial, trial_counts, trial_times
+from ..storage.queries import best_trial, complete_trial_seconds, trial_counts, trial_times
 from .names import SPEC_ATTR
 
 __all__ = ["StudyStatus", "find_study", "list_studies", "study_status"]
@@ -50,7 +50,7 @@ class StudyStatus:
     storage: str
     counts: dict[str, int]
     best: dict[str, Any] | None
-    mean_trial_seconds: float | None
+    mean_trial_seconds: float | None  #: its seeds' wall time, carried and resumed ones in full
     running: list[dict[str, Any]]
     sampler: str
     pruner: str
@@ -68,12 +68,8 @@ def study_status(study_name: str, storage_url: str | None = None) -> StudyStatus
     study = find_study(storage, study_name, storage_url)
     spec = raw_spec(study)
     counts = {s.name: n for s, n in trial_counts(study).items()}
-    times = trial_times(study, (TrialState.COMPLETE, TrialState.RUNNING))
-    durations = [
-        (t.complete - t.start).total_seconds()
-        for t in times
-        if t.state == TrialState.COMPLETE and t.complete and t.start
-    ]
+    times = trial_times(study, (TrialState.RUNNING,))
+    durations = complete_trial_seconds(study)
     best = None
     b = best_trial(study)
     if b is not None:

@@ -348,10 +348,10 @@ def test_status_and_collect_read_only_the_best_trial_in_full(tmp_path: Path, qui
     curve = {"seed": 0, "steps": list(range(0, 1_000_000, 1000)), "mean": [123.4567] * 1000, "std": [1.2345] * 1000}
     dist = optuna.distributions.FloatDistribution(1e-4, 3e-4, log=True)
     seed = {"seed": 0, "n_exp": 0, "n_rol": 0, "n_fro": 0, "n_fine": 1, "n_tot": 1, "reached": True,
-            "final_return": 1.0}
+            "final_return": 1.0, "wall_seconds": {"finetune": 3000.0, "evaluation": 600.0}}
     study.add_trials([
         optuna.create_trial(value=1000.0 + i, params={"ppo.learning_rate": 2e-4}, distributions={"ppo.learning_rate":
-                            dist}, user_attrs={"curves": [curve] * 3, "per_seed": [seed], "params": {}})
+                            dist}, user_attrs={"curves": [curve] * 3, "per_seed": [seed] * (1 + i % 2), "params": {}})
         for i in range(120)  # 120 trials of ~100 kB of curves each
     ])
     for read in (lambda: study_status("big", url), lambda: collect(url)):
@@ -362,6 +362,8 @@ def test_status_and_collect_read_only_the_best_trial_in_full(tmp_path: Path, qui
         assert peak < 4e6, f"{peak / 1e6:.1f} MB: the trials were loaded"
     status = study_status("big", url)
     assert status.counts["COMPLETE"] == 120 and status.counts["WAITING"] == 1 and status.best["number"] == 1
+    # the seeds' recorded seconds (a retry's carried seeds among them), not the trials' start to end (0 s here)
+    assert status.mean_trial_seconds == pytest.approx(3600 * 1.5)
     assert collect(url).results[("InvertedPendulum-v5", "np")].trial == 1
 
 
