@@ -24,10 +24,10 @@ from .cli_args import (
     pipeline_params,
     positive_int,
     setup_logging,
-    sigterm_as_interrupt,
 )
 from .errors import AcpStudyError, ConfigError
 from .methods import METHODS, NP
+from .signals import sigterm_as_interrupt
 
 __all__ = ["main"]
 

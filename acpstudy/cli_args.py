@@ -8,9 +8,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import signal
 import sys
-import threading
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
@@ -27,7 +25,6 @@ __all__ = [
     "positive_int_or_auto",
     "quiet_optuna",
     "setup_logging",
-    "sigterm_as_interrupt",
 ]
 
 
@@ -216,21 +213,3 @@ def setup_logging(verbosity: int) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", threads)
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(int(threads))
-
-
-class sigterm_as_interrupt:
-    """SIGTERM (``kill``, a service manager, ``docker stop``) is a user's stop like ctrl-C: exit
-    130 after the command's own clean-up, not death by signal. Main thread only."""
-
-    def __enter__(self) -> None:
-        self.previous = None
-        if threading.current_thread() is threading.main_thread():
-            self.previous = signal.signal(signal.SIGTERM, self._raise)
-
-    @staticmethod
-    def _raise(signum: int, _frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
-
-    def __exit__(self, *exc: object) -> None:
-        if self.previous is not None:
-            signal.signal(signal.SIGTERM, self.previous)

@@ -13,10 +13,10 @@ from pathlib import Path
 from optuna.trial import TrialState
 
 from ..checkpoints import CHECKPOINT_EVERY
+from ..signals import sigterm_as_interrupt, stop_signals_ignored
 from ..storage import StorageOptions
 from ..storage.queries import trial_counts
 from .service import load_study
-from .signals import sigterm_as_interrupt, stop_signals_ignored
 from .worker import MAX_FAILURES
 
 __all__ = ["run_workers", "worker_command"]

@@ -25,12 +25,12 @@ from ..errors import StudyError
 from ..methods import NP
 from ..objectives import Objective
 from ..pipelines import default_cache_dir
+from ..signals import StopGate, stop_once, stop_signals_ignored
 from ..storage import StorageOptions, artifact_store
 from ..storage.queries import trial_counts
 from .artifacts import ensure_expert, study_artifact_location, study_demonstrations
 from .retry import RetryStaleTrial, fail_stale_trials
 from .service import load_spec, name_the_objective, open_study_storage
-from .signals import StopGate, stop_once, stop_signals_ignored
 from .spec import make_pruner, make_sampler
 from .status import find_study
 

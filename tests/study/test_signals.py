@@ -7,7 +7,7 @@ import signal
 
 import pytest
 
-from acpstudy.study.signals import stop_once
+from acpstudy.signals import stop_once
 
 
 def test_a_second_stop_signal_does_not_interrupt_the_first_ones_clean_up() -> None:

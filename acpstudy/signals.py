@@ -1,4 +1,5 @@
-"""Signals of a worker: SIGTERM as a user's stop, and stops held back where they would lose a trial."""
+"""Stop signals: SIGTERM as a user's stop (every command), and the stops of a worker held back
+where they would lose a trial."""
 
 from __future__ import annotations
 
