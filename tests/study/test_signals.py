@@ -49,3 +49,29 @@ def test_a_stop_inside_optunas_tell_lands_after_it(tmp_path, quick_spec, cache_d
     assert report.interrupted and report.trials == 0  # stopped before it counted the trial it ran
     (trial,) = optuna.load_study(study_name="ip-np", storage=url).trials
     assert trial.state == TrialState.COMPLETE
+
+
+def test_a_stop_while_optuna_pops_a_trial_reenqueues_it(tmp_path, quick_spec, cache_dir, monkeypatch) -> None:
+    """A SIGTERM just after Optuna popped the waiting trial (RUNNING in the storage), before the
+    objective knows its number: held until then, the trial is failed and waits again."""
+    import optuna
+    from optuna.trial import TrialState
+
+    from acpstudy.study import create_study, run_worker
+    from acpstudy.study.worker import INTERRUPTED
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    create_study("ip-np", quick_spec(method="np", budget=256), storage_url=url, cache_dir=cache_dir)
+    pop = optuna.Study._pop_waiting_trial_id
+
+    def pop_with_a_stop(self):  # type: ignore[no-untyped-def]
+        trial_id = pop(self)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return trial_id
+
+    monkeypatch.setattr(optuna.Study, "_pop_waiting_trial_id", pop_with_a_stop)
+    report = run_worker("ip-np", url, n_trials=1, cache_dir=cache_dir)
+    assert report.interrupted and report.trials == 0
+    stopped, retry = optuna.load_study(study_name="ip-np", storage=url).trials
+    assert (stopped.state, stopped.user_attrs["failure"]) == (TrialState.FAIL, INTERRUPTED)
+    assert retry.state == TrialState.WAITING and retry.params == stopped.params
