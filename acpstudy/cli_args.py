@@ -101,6 +101,9 @@ def add_pipeline_arguments(
     p.add_argument("--eval-screen", type=positive_int, metavar="K",
                    help="screened evaluations: the other episodes run only when the first K reach "
                         "eval.screen_at (default 0.8) of the way from the trivial return to G_tar (default: off)")
+    p.add_argument("--eval-far-every", type=positive_int, metavar="N",
+                   help="far evaluations: while an evaluation's mean is below eval.far_at (default 0.5) of the "
+                        "way from the trivial return to G_tar, the next comes N steps later (default: off)")
     p.add_argument("--eval-confirm", type=positive_int, metavar="K",
                    help="confirmed crossings: an evaluation at or above G_tar counts only if its mean pooled "
                         "with K fresh batches of episodes stays there (default: off)")
@@ -132,6 +135,7 @@ def pipeline_params(args: argparse.Namespace) -> dict[str, Any]:
         ("eval_episodes", "eval.episodes"),
         ("eval_screen", "eval.screen"),
         ("eval_confirm", "eval.confirm"),
+        ("eval_far_every", "eval.far_every"),
         ("expert_seed", "expert.seed"),
         ("expert_budget", "expert.budget"),
     ):

@@ -307,6 +307,13 @@ class EvalConfig:
     #: confirmations' steps are evaluation steps (not counted), their seeds apart from the
     #: evaluations' own, so the later evaluations start where they would have without them.
     confirm: int = 0
+    #: Far evaluations (0: off): while the last evaluation's mean is below the normalised return
+    #: ``far_at``, the next comes ``far_every`` steps later (a multiple of ``every``), not ``every``.
+    #: A policy far below G_tar does not reach it within a few evaluations; replayed on the Table I
+    #: curves (``benchmarks/eval_far.py``), no reached seed would have been seen later, and the
+    #: evaluations took a third to half fewer episodes.
+    far_every: int = 0
+    far_at: float = 0.5
 
     def __post_init__(self) -> None:
         check_positive_int("eval.every", self.every)
@@ -317,16 +324,23 @@ class EvalConfig:
             raise ConfigError(f"eval.screen must be below eval.episodes ({self.episodes}), got {self.screen}")
         check_fraction("eval.screen_at", self.screen_at)
         check_positive_int("eval.confirm", self.confirm, minimum=0)
+        check_positive_int("eval.far_every", self.far_every, minimum=0)
+        if self.far_every and (self.far_every <= self.every or self.far_every % self.every):
+            raise ConfigError(f"eval.far_every must be a multiple of eval.every ({self.every}) above it, "
+                              f"got {self.far_every}")
+        check_fraction("eval.far_at", self.far_at)
 
     def to_dict(self) -> dict[str, Any]:
-        """As :func:`dataclasses.asdict`, without the screen's and the confirmation's fields while
-        they are off, so that a configuration keeps the hash (checkpoints) and record (retries) it
-        had before they existed."""
+        """As :func:`dataclasses.asdict`, without the screen's, the confirmation's and the far
+        evaluations' fields while they are off, so that a configuration keeps the hash
+        (checkpoints) and record (retries) it had before they existed."""
         d = asdict(self)
         if not self.screen:
             del d["screen"], d["screen_at"]
         if not self.confirm:
             del d["confirm"]
+        if not self.far_every:
+            del d["far_every"], d["far_at"]
         return d
 
 

@@ -6,11 +6,11 @@ target is reached, so that no environment step is taken that the result does not
 per-parameter-group learning rate (the actor's may differ from the critic's and warm up).
 
 * The policy is evaluated on the pretrained weights (step 0), then after every update while the
-  actor has trained for at most ``eval.dense_until`` steps, then after the first update at or
-  past every ``eval.every`` training steps, over ``eval.episodes`` episodes at once
-  (:class:`~acpstudy.evaluation.VectorEvaluator`). ``n_fine`` is the training step count at the
-  first evaluation whose mean return reaches ``G_tar`` (with ``eval.confirm`` = k, whose pooled
-  mean with k fresh batches of episodes does); evaluation steps are counted apart.
+  actor has trained for at most ``eval.dense_until`` steps, then after the first update past every
+  ``eval.every`` training steps (``eval.far_every`` after a mean below ``eval.far_at``), over
+  ``eval.episodes`` episodes at once (:class:`~acpstudy.evaluation.VectorEvaluator`). ``n_fine`` is
+  the training step count at the first evaluation whose mean return reaches ``G_tar`` (with
+  ``eval.confirm`` = k, whose pooled mean with k fresh batches does); evaluation steps apart.
 * Frozen phase (``n_fro``): the actor (mean and log-std) stays frozen while the critic adapts,
   for PIRL until the value loss converges (:func:`value_loss_converged`), and for any method for
   at least ``guard.actor_frozen_updates`` updates. The actor does not change while frozen, so
@@ -73,6 +73,7 @@ class FineTuneConfig:
     #: With ``eval.screen``: the mean return the screen's episodes must reach for the full
     #: evaluation (the pipelines set it from ``eval.screen_at`` and the task's trivial return).
     screen_threshold: float = -math.inf
+    far_threshold: float = -math.inf  #: with ``eval.far_every``: the mean below which evaluations are far apart
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.target):
@@ -168,8 +169,7 @@ class _Schedule:
         policy = model.policy
         self.actor = policy_actor(policy, normalizer, deterministic=cfg.eval.deterministic)
         self.actor_params = [*actor_parameters(policy), *log_std_parameters(policy)]
-        self.frozen = False
-        self.n_fro = 0
+        self.frozen, self.n_fro = False, 0
         self.trainable_since = 0  #: training steps at which the actor became trainable
         self.actor_updates = 0  #: updates that trained the actor
         self.next_eval = cfg.eval.every
@@ -296,8 +296,9 @@ class _Schedule:
             return  # the actor is unchanged: nothing new to evaluate
         dense = steps - self.trainable_since <= self.cfg.eval.dense_until
         if dense or steps >= self.next_eval or steps >= self.cfg.budget:
-            self.next_eval = (steps // self.cfg.eval.every + 1) * self.cfg.eval.every
-            self.evaluate(steps, full=steps >= self.cfg.budget)
+            far = self.evaluate(steps, full=steps >= self.cfg.budget).mean < self.cfg.far_threshold
+            every = self.cfg.eval.far_every if far else self.cfg.eval.every  # far_threshold is -inf while off
+            self.next_eval = (steps // every + 1) * every
         self._maybe_checkpoint(steps)
 
     def _maybe_checkpoint(self, steps: int) -> None:

@@ -48,7 +48,7 @@ from .envs import make_vec_env
 from .errors import ConfigError, TaskError
 from .evaluation import VectorEvaluator
 from .experts import Expert, ExpertConfig, get_expert
-from .experts.targets import screen_threshold
+from .experts.targets import far_threshold, screen_threshold
 from .finetune import FineTuneConfig, Reporter, fine_tune
 from .methods import Method
 from .normalization import Normalizer, observation_statistics, set_observation_statistics, wrap_vec_normalize
@@ -323,6 +323,7 @@ def run_pipeline(
         freeze_backbone=config.uses_residual,
         guard=config.guard_config,
         screen_threshold=screen_threshold(task, config.eval),
+        far_threshold=far_threshold(task, config.eval),
     )
     with VectorEvaluator(task.env_id, n_episodes=config.eval.episodes, seed=seeds["evaluation"]) as evaluator:
         ft, model = fine_tune(

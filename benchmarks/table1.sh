@@ -38,7 +38,9 @@
 # states its 2 trials), EVAL_SCREEN (K: screened evaluations, --eval-screen K, on the tasks evaluated
 # every 2,000 steps, whose episodes run to 1,000 steps; default off; benchmarks/results/eval_screen/),
 # EVAL_CONFIRM (K: confirmed crossings, --eval-confirm K, on every task; default off;
-# benchmarks/results/confirm/).
+# benchmarks/results/confirm/), EVAL_FAR (N: far evaluations, --eval-far-every N, on the tasks
+# evaluated every 2,000 steps: below half of G_tar the next evaluation is N steps away; default
+# off, since the studies of the default pass ran without it; benchmarks/results/eval_far/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PAPER="Walker2d-v5 Hopper-v5 Ant-v5 Humanoid-v5 InvertedDoublePendulum-v5 InvertedPendulum-v5 Pusher-v5 \
@@ -49,6 +51,7 @@ BUDGET=${BUDGET:-300000}
 NP_BUDGET=${NP_BUDGET:-1000000}
 EVAL_SCREEN=${EVAL_SCREEN:-}
 EVAL_CONFIRM=${EVAL_CONFIRM:-}
+EVAL_FAR=${EVAL_FAR:-}
 WORKERS=${WORKERS:-1}
 SEARCH=${SEARCH:-0}
 TRIALS=${TRIALS:-8}
@@ -94,6 +97,7 @@ eval_flags() {  # --eval-every, and with EVAL_SCREEN=K screened evaluations wher
   every=$(eval_every "$1")
   echo "--eval-every $every"
   if [ -n "$EVAL_SCREEN" ] && [ "$every" = 2000 ]; then echo "--eval-screen $EVAL_SCREEN"; fi
+  if [ -n "$EVAL_FAR" ] && [ "$every" = 2000 ]; then echo "--eval-far-every $EVAL_FAR"; fi
   if [ -n "$EVAL_CONFIRM" ]; then echo "--eval-confirm $EVAL_CONFIRM"; fi
 }
 

@@ -234,6 +234,22 @@ def test_the_target_is_judged_only_on_full_evaluations(ip_task: TaskSpec, ip_dem
     assert again.reached and again.n_fine == 256
 
 
+def test_far_evaluations_space_out_while_the_mean_is_below_far_at(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
+    ev = EvalConfig(every=64, episodes=5, dense_until=0, far_every=192)
+    far = FineTuneConfig(target=1e9, budget=512, eval=ev, far_threshold=np.inf)  # every mean is below
+    result, _ = _run(ip_task, *_setup(ip_task, ip_demos, residual=False, pretrain=False), far)
+    # step 0, the first grid point, then every 192 steps; the budget's evaluation always runs
+    assert [p.steps for p in result.curve] == [0, 64, 192, 384, 512]
+    near, _ = _run(ip_task, *_setup(ip_task, ip_demos, residual=False, pretrain=False),
+                   replace(far, far_threshold=-np.inf))  # every mean above: the plain grid
+    assert [p.steps for p in near.curve] == [0, 64, 128, 192, 256, 320, 384, 448, 512]
+    from acpstudy.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"eval.far_every must be a multiple of eval.every \(64\) above it"):
+        EvalConfig(every=64, far_every=100)
+    assert EvalConfig(far_every=4000).to_dict()["far_at"] == 0.5
+
+
 def test_screen_settings_are_checked_and_absent_from_a_record_while_off() -> None:
     from acpstudy.errors import ConfigError
 

@@ -195,6 +195,13 @@ def test_a_screen_passes_screen_at_of_the_way_from_the_trivial_return_to_g_tar(i
     assert screen_threshold(ip_task.with_overrides(target_return=r0), EvalConfig(screen=5)) == -np.inf
     # while the screen is off the recorded configuration is the one earlier records hold
     assert "screen" not in PipelineConfig(task=ip_task, method=Method.ACP).to_dict()["eval"]
+    # far evaluations: eval.far_at of the same way, never far while off
+    from acpstudy.experts.targets import far_threshold
+
+    assert far_threshold(ip_task, EvalConfig()) == -np.inf
+    assert far_threshold(ip_task, EvalConfig(every=1000, far_every=5000, far_at=0.4)) == pytest.approx(
+        r0 + 0.4 * (ip_task.target_return - r0))
+    assert "far_every" not in PipelineConfig(task=ip_task, method=Method.ACP).to_dict()["eval"]
 
 
 def test_pusher_s_floor_keeps_the_object_off_the_clip_in_fresh_episodes() -> None:

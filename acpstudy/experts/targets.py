@@ -38,7 +38,7 @@ from ..tasks import TaskSpec
 from .recipe import Recipe
 
 __all__ = ["ExpertWindow", "SearchSettings", "centre_return", "confirm", "expert_target", "expert_window",
-           "near_window", "random_return", "screen_threshold", "task_trivial_return", "trivial_return"]
+           "far_threshold", "near_window", "random_return", "screen_threshold", "task_trivial_return", "trivial_return"]
 
 
 def random_return(task: TaskSpec, *, episodes: int = 30, seed: int = 0) -> float:
@@ -147,13 +147,29 @@ def screen_threshold(task: TaskSpec, eval_config: EvalConfig) -> float:
     """The mean return a screened evaluation's first episodes must reach for the full evaluation:
     ``eval.screen_at`` of the way from the task's trivial return R_0 to G_tar; -inf (every
     evaluation in full) without a screen or where G_tar does not lie above R_0."""
-    if not eval_config.screen or task.target_return is None:
+    if not eval_config.screen:
+        return -math.inf
+    return _normalised_return(task, eval_config.screen_at)
+
+
+def far_threshold(task: TaskSpec, eval_config: EvalConfig) -> float:
+    """The mean return below which the next evaluation is ``eval.far_every`` steps away:
+    ``eval.far_at`` of the way from R_0 to G_tar; -inf (never far) while off or where G_tar does
+    not lie above R_0."""
+    if not eval_config.far_every:
+        return -math.inf
+    return _normalised_return(task, eval_config.far_at)
+
+
+def _normalised_return(task: TaskSpec, fraction: float) -> float:
+    """The return ``fraction`` of the way from R_0 to G_tar (-inf where G_tar is not above R_0)."""
+    if task.target_return is None:
         return -math.inf
     r0 = task_trivial_return(task)
     target = float(task.target_return)
     if not target > r0:
         return -math.inf
-    return r0 + eval_config.screen_at * (target - r0)
+    return r0 + fraction * (target - r0)
 
 
 @functools.cache
