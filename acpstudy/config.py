@@ -309,9 +309,8 @@ class EvalConfig:
     confirm: int = 0
     #: Far evaluations (0: off): while the last evaluation's mean is below the normalised return
     #: ``far_at``, the next comes ``far_every`` steps later (a multiple of ``every``), not ``every``.
-    #: A policy far below G_tar does not reach it within a few evaluations; replayed on the Table I
-    #: curves (``benchmarks/eval_far.py``), no reached seed would have been seen later, and the
-    #: evaluations took a third to half fewer episodes.
+    #: A policy far below G_tar rarely reaches it within a few evaluations: replayed on the Table I
+    #: curves (``benchmarks/eval_far.py``), 5 x ``every`` sees no reached seed later but on the pendulums.
     far_every: int = 0
     far_at: float = 0.5
 

@@ -1,10 +1,12 @@
 """Far evaluations (``eval.far_every``, ``eval.far_at``) replayed on the recorded Table I curves:
 what they save and whether a reached seed would have been seen later.
 
-Every COMPLETE trial's seed curves of the studies evaluated every 2,000 steps (the tasks whose
-episodes run to 1,000 steps, screened with ``eval.screen``) are walked as fine-tuning walked
-them: the dense phase and the budget's point always run; after that, an evaluation whose mean
-is below ``far_at`` of the way from R_0 to G_tar puts the next one ``far_every`` steps later.
+Every COMPLETE trial's seed curves are walked as fine-tuning walked them: the dense phase and
+the budget's point always run; after that, an evaluation whose mean is below ``far_at`` of the
+way from R_0 to G_tar puts the next one ``far_every`` = K x ``eval.every`` steps later. Table I
+evaluates every 2,000 steps where episodes run to 1,000 steps (screened with ``eval.screen``)
+and every 1,000 steps elsewhere (InvertedPendulum, InvertedDoublePendulum, Reacher, Pusher and
+the Fetch tasks, unscreened).
 A point the far schedule reaches keeps its recorded mean (a run evaluated less often would draw
 other initial states for its later evaluations: statistically the same, not identical). A
 reached seed's curve ends at its crossing; where the far schedule would skip that point, the
@@ -33,12 +35,11 @@ from acpstudy.storage import open_storage
 from acpstudy.study.names import SPEC_ATTR
 from acpstudy.tasks import get_task
 
-GRID = ((10_000, 0.5), (10_000, 0.7), (20_000, 0.5), (20_000, 0.7))
-EVERY = 2_000
+GRID = ((5, 0.5), (5, 0.7), (10, 0.5), (10, 0.7))  #: (far_every as a multiple of eval.every, far_at)
 FULL, SCREEN, DENSE = 30, 5, 1_000
 
 
-def replay(curve: SeedCurve, reached: bool, r0: float, target: float, far_every: int,
+def replay(curve: SeedCurve, reached: bool, r0: float, target: float, every: int, far_every: int,
            far_at: float) -> tuple[int, int, int | None]:
     """(episodes as recorded, episodes under the far schedule, the crossing's lag or None)."""
     screened = set(curve.screened)
@@ -54,8 +55,8 @@ def replay(curve: SeedCurve, reached: bool, r0: float, target: float, far_every:
             lag = 0 if taken else int(next_eval - steps)
         if taken:
             far += cost
-            every = far_every if (mean - r0) / (target - r0) < far_at else EVERY
-            next_eval = (steps // every + 1) * every
+            step = far_every if target > r0 and (mean - r0) / (target - r0) < far_at else every
+            next_eval = (steps // step + 1) * step
     return recorded, far, lag
 
 
@@ -68,11 +69,12 @@ def main(argv: list[str] | None = None) -> None:
         storage = open_storage(args.storage, heartbeat=False, create=False, write=False)
     except AcpStudyError as exc:
         raise SystemExit(f"eval_far: {exc}") from None
-    runs: dict[str, list[tuple[SeedCurve, bool]]] = defaultdict(list)
+    runs: dict[tuple[str, int], list[tuple[SeedCurve, bool]]] = defaultdict(list)
     bounds: dict[str, tuple[float, float]] = {}
     for summary in storage.get_all_studies():
         spec = summary.user_attrs.get(SPEC_ATTR) or {}
-        if (spec.get("space") or {}).get("fixed", {}).get("eval.every") != EVERY:
+        every = (spec.get("space") or {}).get("fixed", {}).get("eval.every")
+        if not isinstance(every, int):
             continue
         task = get_task(spec["task"])
         if task.target_return is None:
@@ -81,34 +83,35 @@ def main(argv: list[str] | None = None) -> None:
         study = optuna.load_study(study_name=summary.study_name, storage=storage)
         for trial in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
             for c, s in zip(trial.user_attrs.get("curves", []), trial.user_attrs.get("per_seed", [])):
-                runs[task.env_id].append((SeedCurve.from_dict(c), SeedResult.from_dict(s).reached))
+                runs[(task.env_id, every)].append((SeedCurve.from_dict(c), SeedResult.from_dict(s).reached))
     lines = ["# Far evaluations replayed on the Table I curves", "",
-             "`benchmarks/eval_far.py` (how: its docstring). Evaluation episodes as recorded (every 2,000 steps, "
-             "screened) and under each far schedule; *lagged*: reached seeds whose crossing the far schedule "
-             "would see later (at most by `far_every`).", "",
-             "| task | seed runs | reached | episodes as recorded | " + " | ".join(
-                 f"far_every {f // 1000}k, far_at {a}: episodes (lagged)" for f, a in GRID) + " |",
-             "|---|---:|---:|---:|" + "---:|" * len(GRID)]
+             "`benchmarks/eval_far.py` (how: its docstring). Evaluation episodes as recorded (every `eval.every` "
+             "steps; screened where it is 2,000) and under each far schedule; *lagged*: reached seeds whose "
+             "crossing the far schedule would see later (at most by `far_every`).", "",
+             "| task | eval.every | seed runs | reached | episodes as recorded | " + " | ".join(
+                 f"far_every {k}x, far_at {a}: episodes (fewer; lagged)" for k, a in GRID) + " |",
+             "|---|---:|---:|---:|---:|" + "---:|" * len(GRID)]
     totals: dict[str, int] = defaultdict(int)
     schedule: dict[tuple[int, float, str], int] = defaultdict(int)
-    for env_id in sorted(runs):
+    for env_id, every in sorted(runs):
         r0, target = bounds[env_id]
+        curves = runs[(env_id, every)]
         cells = []
-        recorded = sum(replay(c, r, r0, target, *GRID[0])[0] for c, r in runs[env_id])
-        for far_every, far_at in GRID:
-            out = [replay(c, r, r0, target, far_every, far_at) for c, r in runs[env_id]]
+        recorded = sum(replay(c, r, r0, target, every, GRID[0][0] * every, GRID[0][1])[0] for c, r in curves)
+        for k, far_at in GRID:
+            out = [replay(c, r, r0, target, every, k * every, far_at) for c, r in curves]
             episodes, lagged = sum(o[1] for o in out), sum(1 for o in out if o[2])
-            schedule[(far_every, far_at, "episodes")] += episodes
-            schedule[(far_every, far_at, "lagged")] += lagged
+            schedule[(k, far_at, "episodes")] += episodes
+            schedule[(k, far_at, "lagged")] += lagged
             cells.append(f"{episodes:,} ({1 - episodes / recorded:.0%} fewer; {lagged})")
-        reached = sum(r for _, r in runs[env_id])
-        totals["runs"] += len(runs[env_id])
+        reached = sum(r for _, r in curves)
+        totals["runs"] += len(curves)
         totals["reached"] += reached
         totals["recorded"] += recorded
-        lines.append(f"| {env_id} | {len(runs[env_id])} | {reached} | {recorded:,} | " + " | ".join(cells) + " |")
+        lines.append(f"| {env_id} | {every:,} | {len(curves)} | {reached} | {recorded:,} | " + " | ".join(cells) + " |")
     cells = [f"{schedule[(f, a, 'episodes')]:,} ({1 - schedule[(f, a, 'episodes')] / totals['recorded']:.0%} fewer; "
              f"{schedule[(f, a, 'lagged')]})" for f, a in GRID]
-    lines.append(f"| all | {totals['runs']} | {totals['reached']} | {totals['recorded']:,} | " + " | ".join(cells)
+    lines.append(f"| all | | {totals['runs']} | {totals['reached']} | {totals['recorded']:,} | " + " | ".join(cells)
                  + " |")
     lines += ["", f"Storage `{args.storage}`; acpstudy at {git_revision()}."]
     args.out.parent.mkdir(parents=True, exist_ok=True)

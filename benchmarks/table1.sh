@@ -38,9 +38,10 @@
 # states its 2 trials), EVAL_SCREEN (K: screened evaluations, --eval-screen K, on the tasks evaluated
 # every 2,000 steps, whose episodes run to 1,000 steps; default off; benchmarks/results/eval_screen/),
 # EVAL_CONFIRM (K: confirmed crossings, --eval-confirm K, on every task; default off;
-# benchmarks/results/confirm/), EVAL_FAR (N: far evaluations, --eval-far-every N, on the tasks
-# evaluated every 2,000 steps: below half of G_tar the next evaluation is N steps away; default
-# off, since the studies of the default pass ran without it; benchmarks/results/eval_far/).
+# benchmarks/results/confirm/), EVAL_FAR (K: far evaluations, --eval-far-every K x the task's
+# eval.every: below half of G_tar the next evaluation is that far away; every task but the two
+# pendulums, which jump to G_tar within a few evaluations; default off, since the studies of the
+# default pass ran without it; benchmarks/results/eval_far/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PAPER="Walker2d-v5 Hopper-v5 Ant-v5 Humanoid-v5 InvertedDoublePendulum-v5 InvertedPendulum-v5 Pusher-v5 \
@@ -97,7 +98,9 @@ eval_flags() {  # --eval-every, and with EVAL_SCREEN=K screened evaluations wher
   every=$(eval_every "$1")
   echo "--eval-every $every"
   if [ -n "$EVAL_SCREEN" ] && [ "$every" = 2000 ]; then echo "--eval-screen $EVAL_SCREEN"; fi
-  if [ -n "$EVAL_FAR" ] && [ "$every" = 2000 ]; then echo "--eval-far-every $EVAL_FAR"; fi
+  case $1 in InvertedPendulum-v5|InvertedDoublePendulum-v5) ;;
+    *) if [ -n "$EVAL_FAR" ]; then echo "--eval-far-every $((EVAL_FAR * every))"; fi ;;
+  esac
   if [ -n "$EVAL_CONFIRM" ]; then echo "--eval-confirm $EVAL_CONFIRM"; fi
 }
 
