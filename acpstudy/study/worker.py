@@ -154,7 +154,9 @@ def run_worker(
     gate = StopGate()
     failed: list[FrozenTrial] = []  # this worker's failed trials since its last success
 
-    def remember(study: optuna.Study, trial: FrozenTrial) -> None:
+    def remember(study: optuna.Study, trial: FrozenTrial) -> None:  # after Optuna told the trial's end
+        nonlocal ran
+        ran += 1
         _log_trial(worker_index, trial)
         failed[:] = [*failed, trial] if trial.state == TrialState.FAIL else []
 
@@ -192,7 +194,6 @@ def run_worker(
                     continue  # look again: the study may be complete, or a trial may fail and come back
                 finally:
                     gate.release()  # the trial is told (or the objective never ran: the sampler raised)
-                ran += 1
                 if max_failures is not None and len(failed) >= max_failures:
                     last = failed[-1]
                     raise StudyError(

@@ -46,7 +46,7 @@ def test_a_stop_inside_optunas_tell_lands_after_it(tmp_path, quick_spec, cache_d
 
     monkeypatch.setattr(_optimize, "_tell_with_warning", tell_with_a_stop)
     report = run_worker("ip-np", url, n_trials=3, cache_dir=cache_dir)
-    assert report.interrupted and report.trials == 0  # stopped before it counted the trial it ran
+    assert report.interrupted and report.trials == 1  # the trial it ran to an end, then the stop
     (trial,) = optuna.load_study(study_name="ip-np", storage=url).trials
     assert trial.state == TrialState.COMPLETE
 
