@@ -96,6 +96,10 @@ def format_status(status: Any) -> str:
         lines.append(f"time per complete trial: {status.mean_trial_seconds:.1f} s (its seeds' own time)")
     for r in status.running:
         lines.append(f"running: trial {r['number']} for {r['seconds']:.0f} s")
+    for c in status.carried:
+        left = ", ".join(str(s) for s in status.seeds if s not in c["seeds"]) or "none"
+        lines.append(f"{c['state'].lower()}: trial {c['number']} carries seed(s) {', '.join(map(str, c['seeds']))} "
+                     f"of a stopped run ({c['reached']} reached); to run: seed(s) {left}")
     if status.best is None:
         lines.append("best: none complete yet")
         return "\n".join(lines)

@@ -19,7 +19,7 @@ from optuna.trial import TrialState
 
 from ..errors import ConfigError
 from ..storage import open_storage, redact
-from ..storage.queries import best_trial, complete_trial_seconds, trial_counts, trial_times
+from ..storage.queries import best_trial, carried_seeds_in_flight, complete_trial_seconds, trial_counts, trial_times
 from .names import SPEC_ATTR
 
 __all__ = ["StudyStatus", "find_study", "list_studies", "study_status"]
@@ -52,6 +52,7 @@ class StudyStatus:
     best: dict[str, Any] | None
     mean_trial_seconds: float | None  #: its seeds' wall time, carried and resumed ones in full
     running: list[dict[str, Any]]
+    carried: list[dict[str, Any]]  #: retries waiting or running with the seeds a stopped run finished
     sampler: str
     pruner: str
     seeds: list[int]
@@ -95,6 +96,7 @@ def study_status(study_name: str, storage_url: str | None = None) -> StudyStatus
         best=best,
         mean_trial_seconds=statistics.fmean(durations) if durations else None,
         running=running,
+        carried=carried_seeds_in_flight(study),
         sampler=str(spec.get("sampler", "tpe")),
         pruner=str(spec.get("pruner", "none")),
         seeds=list(spec.get("seeds", [])),

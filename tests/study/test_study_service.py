@@ -367,6 +367,30 @@ def test_status_and_collect_read_only_the_best_trial_in_full(tmp_path: Path, qui
     assert collect(url).results[("InvertedPendulum-v5", "np")].trial == 1
 
 
+def test_status_names_the_seeds_a_waiting_retry_carries(tmp_path: Path, quick_spec, cache_dir: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """A study stopped between seeds: nothing COMPLETE yet, but its retry waits with seed 0."""
+    from optuna.trial import TrialState
+
+    from acpstudy.study.retry import RetryStaleTrial
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    create_study("carry", quick_spec(method="np", budget=256, seeds=(0, 1)), storage_url=url, cache_dir=cache_dir)
+    run_worker("carry", url, n_trials=1, cache_dir=cache_dir)
+    study = optuna.load_study(study_name="carry", storage=url)
+    (done,) = study.trials
+    keep = {k: done.user_attrs[k] for k in ("config", "params")}
+    study.add_trial(optuna.trial.create_trial(
+        state=TrialState.FAIL, params=done.params, distributions=done.distributions,
+        user_attrs={**keep, "per_seed": done.user_attrs["per_seed"][:1], "curves": done.user_attrs["curves"][:1]}))
+    RetryStaleTrial(max_retry=None)(study, study.trials[1], reason="a stop (test)", stopped=True)
+    reached = int(done.user_attrs["per_seed"][0]["reached"])
+    assert study_status("carry", url).carried == [{"number": 2, "state": "WAITING", "seeds": [0], "reached": reached}]
+    assert main(["study", "status", "--study", "carry", "--storage", url]) == 0
+    assert (f"waiting: trial 2 carries seed(s) 0 of a stopped run ({reached} reached); to run: seed(s) 1"
+            in capsys.readouterr().out)
+
+
 # -- the artifact folder, from any working directory (issue 13) ------------------------------------
 
 
