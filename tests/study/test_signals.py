@@ -1,8 +1,9 @@
-"""A worker's stop signals, on this process's own signal handlers."""
+"""A worker's stop signals, on this process's own signal handlers. ``signal.raise_signal`` sends
+each to the calling (main) thread, so that its handler has run when the call returns (``os.kill``
+to the process lets the kernel pick any thread that does not block it)."""
 
 from __future__ import annotations
 
-import os
 import signal
 
 import pytest
@@ -13,17 +14,18 @@ from acpstudy.signals import stop_once
 def test_a_second_stop_signal_does_not_interrupt_the_first_ones_clean_up() -> None:
     """The first SIGTERM stops; one more (SIGTERM or ctrl-C) while the worker re-enqueues its
     trial is ignored, and the handlers come back afterwards."""
-    before = signal.getsignal(signal.SIGTERM)
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     cleaned = False
     with stop_once():
         with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
-            os.kill(os.getpid(), signal.SIGTERM)
-        os.kill(os.getpid(), signal.SIGTERM)  # would raise KeyboardInterrupt inside Optuna's tell
-        os.kill(os.getpid(), signal.SIGINT)
+            signal.raise_signal(signal.SIGTERM)
+        signal.raise_signal(signal.SIGTERM)  # would raise KeyboardInterrupt inside Optuna's tell
+        signal.raise_signal(signal.SIGINT)
         cleaned = True
     assert cleaned
-    assert signal.getsignal(signal.SIGTERM) is before
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    # as they were: default_int_handler for SIGINT, or SIG_IGN in a process a non-interactive
+    # shell started in the background (`make test &`), which inherits SIGINT ignored
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
 
 
 def test_a_stop_inside_optunas_tell_lands_after_it(tmp_path, quick_spec, cache_dir, monkeypatch) -> None:
@@ -41,7 +43,7 @@ def test_a_stop_inside_optunas_tell_lands_after_it(tmp_path, quick_spec, cache_d
     tell = _optimize._tell_with_warning
 
     def tell_with_a_stop(**kwargs):  # type: ignore[no-untyped-def]
-        os.kill(os.getpid(), signal.SIGTERM)
+        signal.raise_signal(signal.SIGTERM)
         return tell(**kwargs)
 
     monkeypatch.setattr(_optimize, "_tell_with_warning", tell_with_a_stop)
@@ -66,7 +68,7 @@ def test_a_stop_while_optuna_pops_a_trial_reenqueues_it(tmp_path, quick_spec, ca
 
     def pop_with_a_stop(self):  # type: ignore[no-untyped-def]
         trial_id = pop(self)
-        os.kill(os.getpid(), signal.SIGTERM)
+        signal.raise_signal(signal.SIGTERM)
         return trial_id
 
     monkeypatch.setattr(optuna.Study, "_pop_waiting_trial_id", pop_with_a_stop)
