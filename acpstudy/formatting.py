@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -95,7 +96,7 @@ def format_status(status: Any) -> str:
     if status.mean_trial_seconds is not None:
         lines.append(f"time per complete trial: {status.mean_trial_seconds:.1f} s (its seeds' own time)")
     for r in status.running:
-        lines.append(f"running: trial {r['number']} for {r['seconds']:.0f} s")
+        lines.append(f"running: trial {r['number']} for {r['seconds']:.0f} s" + _in_flight(r.get("in_flight"), status))
     for c in status.carried:
         left = ", ".join(str(s) for s in status.seeds if s not in c["seeds"]) or "none"
         lines.append(f"{c['state'].lower()}: trial {c['number']} carries seed(s) {', '.join(map(str, c['seeds']))} "
@@ -126,6 +127,20 @@ def format_status(status: Any) -> str:
     params = ", ".join(f"{k}={_short(v)}" for k, v in sorted(b["params"].items()))
     lines.append(f"params: {params or '(defaults)'}")
     return "\n".join(lines)
+
+
+def _in_flight(seed: dict[str, Any] | None, status: Any) -> str:
+    """``; seed 2 at 912,384 of 1,000,000 steps, return 5,210.4 (1 min ago)``, from the worker's
+    ``in_flight`` record (empty for a trial without one: a worker older than the record)."""
+    if not seed:
+        return ""
+    at = seed.get("at")
+    ago = f" ({max(0.0, time.time() - at) / 60:.0f} min ago)" if isinstance(at, (int, float)) else ""
+    ret = seed.get("return")
+    if not isinstance(ret, (int, float)):
+        return f"; seed {seed.get('seed')} started, no evaluation yet{ago}"
+    steps = int(seed.get("steps", 0))
+    return f"; seed {seed.get('seed')} at {steps:,} of {status.budget:,} steps, return {ret:,.1f}{ago}"
 
 
 def _short(value: object) -> str:

@@ -48,7 +48,7 @@ from ..records import SeedCurve, SeedResult, TrialRecord, penalised_steps
 from ..tasks import TaskSpec
 from .spaces import SearchSpace
 
-__all__ = ["MISS_VALUES", "RESULT_ATTRS", "RESUMED_ATTR", "Objective", "Shortfall", "penalised_n_tot",
+__all__ = ["MISS_VALUES", "IN_FLIGHT_ATTR", "RESULT_ATTRS", "RESUMED_ATTR", "Objective", "Shortfall", "penalised_n_tot",
            "reached_within_budget", "seed_value", "trial_step", "value_rule"]
 
 log = logging.getLogger(__name__)
@@ -90,11 +90,17 @@ def value_rule(shortfall: Shortfall | None = None) -> str:
 RESULT_ATTRS = frozenset({
     "params", "seeds", "provenance", "worker", "config", "per_seed", "curves", "wall_seconds", "value_rule",
     "n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached", "n_reached", "final_return", "artifacts", "failure",
+    "in_flight",  # IN_FLIGHT_ATTR
 })
 
 #: The user attribute of a retried trial with the seeds its failed run finished
 #: (:func:`acpstudy.study.retry.carried_seeds`): the retry runs only the seeds still missing.
 RESUMED_ATTR = "resumed"
+#: The seed a RUNNING trial runs now, written at its start and with every progress line (every
+#: :data:`PROGRESS_EVERY` seconds): ``seed``, ``steps`` (fine-tuning's), ``return`` (the last
+#: evaluation's mean, None before the first), ``at`` (Unix time); None once the trial's seeds are
+#: done. ``study status`` reads it, so that a worker on another machine shows where it is.
+IN_FLIGHT_ATTR = "in_flight"
 
 
 def reached_within_budget(result: PipelineResult, budget: int) -> bool:
@@ -226,6 +232,7 @@ class Objective:
                 per_seed.append(seed_result(result, self.budget, self.shortfall))
                 curves.append(seed_curve(result))
                 self._record(trial, per_seed, curves, start)
+            trial.set_user_attr(IN_FLIGHT_ATTR, None)
         except optuna.TrialPruned:
             self._record(trial, per_seed, curves, start)
             raise
@@ -272,10 +279,13 @@ class Objective:
         assert target is not None  # PipelineConfig checks it
 
         last_line = [time.monotonic()]
+        trial.set_user_attr(IN_FLIGHT_ATTR, {"seed": config.seed, "steps": 0, "return": None, "at": time.time()})
 
         def report(steps: int, mean_return: float) -> None:
             if time.monotonic() - last_line[0] >= PROGRESS_EVERY:
                 last_line[0] = time.monotonic()
+                trial.set_user_attr(IN_FLIGHT_ATTR, {"seed": config.seed, "steps": int(steps),
+                                                     "return": float(mean_return), "at": time.time()})
                 progress_log.info("trial %d seed %d: %s steps of %s, return %.5g (G_tar %.5g)", trial.number,
                                   config.seed, f"{steps:,}", f"{self.budget:,}", mean_return, target)
             step = trial_step(index, steps, self.budget)

@@ -17,8 +17,8 @@ import optuna
 from optuna.storages import RDBStorage
 from optuna.trial import FrozenTrial, TrialState
 
-__all__ = ["TrialTimes", "best_trial", "carried_seeds_in_flight", "complete_trial_seconds", "trial_counts",
-           "trial_times"]
+__all__ = ["TrialTimes", "best_trial", "carried_seeds_in_flight", "complete_trial_seconds", "trial_attr",
+           "trial_counts", "trial_times"]
 
 
 @dataclass(frozen=True)
@@ -127,35 +127,38 @@ def _seconds(per_seed: Any, start: datetime.datetime | None, done: datetime.date
     return (done - start).total_seconds() if start is not None and done is not None else 0.0
 
 
+def trial_attr(study: optuna.Study, key: str, states: tuple[TrialState, ...]) -> list[tuple[int, TrialState, Any]]:
+    """``(number, state, value)`` of the user attribute ``key`` of the trials in ``states`` that
+    have it, by number (on an RDB storage one query, not the trials)."""
+    rdb = _rdb(study._storage)
+    if rdb is None:
+        return [(t.number, t.state, t.user_attrs[key]) for t in study.get_trials(deepcopy=False, states=states)
+                if key in t.user_attrs]
+    import json
+
+    import sqlalchemy
+    from optuna.storages._rdb import models
+
+    trials, attrs = models.TrialModel.__table__, models.TrialUserAttributeModel.__table__
+    query = (
+        sqlalchemy.select(trials.c.number, trials.c.state, attrs.c.value_json)
+        .join(attrs, attrs.c.trial_id == trials.c.trial_id)
+        .where(trials.c.study_id == study._study_id, attrs.c.key == key, trials.c.state.in_(states))
+        .order_by(trials.c.number)
+    )
+    with rdb.engine.connect() as conn:
+        return [(int(n), s if isinstance(s, TrialState) else TrialState[s], json.loads(v))
+                for n, s, v in conn.execute(query).all()]
+
+
 def carried_seeds_in_flight(study: optuna.Study) -> list[dict[str, Any]]:
     """The WAITING and RUNNING retries that carry seeds a stopped run finished (the ``resumed``
     user attribute): ``number``, ``state``, the carried ``seeds`` and how many ``reached``."""
-    rdb = _rdb(study._storage)
-    if rdb is None:
-        rows = [(t.number, t.state, t.user_attrs.get("resumed"))
-                for t in study.get_trials(deepcopy=False, states=(TrialState.WAITING, TrialState.RUNNING))]
-    else:
-        import json
-
-        import sqlalchemy
-        from optuna.storages._rdb import models
-
-        trials, attrs = models.TrialModel.__table__, models.TrialUserAttributeModel.__table__
-        query = (
-            sqlalchemy.select(trials.c.number, trials.c.state, attrs.c.value_json)
-            .join(attrs, attrs.c.trial_id == trials.c.trial_id)
-            .where(trials.c.study_id == study._study_id, attrs.c.key == "resumed",
-                   trials.c.state.in_((TrialState.WAITING, TrialState.RUNNING)))
-            .order_by(trials.c.number)
-        )
-        with rdb.engine.connect() as conn:
-            rows = [(n, s if isinstance(s, TrialState) else TrialState[s], json.loads(v))
-                    for n, s, v in conn.execute(query).all()]
     out = []
-    for number, state, carried in rows:
+    for number, state, carried in trial_attr(study, "resumed", (TrialState.WAITING, TrialState.RUNNING)):
         seeds = [s for s in (carried or {}).get("per_seed", []) if isinstance(s, dict)]
         if seeds:
-            out.append({"number": int(number), "state": state.name, "seeds": [s.get("seed") for s in seeds],
+            out.append({"number": number, "state": state.name, "seeds": [s.get("seed") for s in seeds],
                         "reached": sum(bool(s.get("reached")) for s in seeds)})
     return out
 

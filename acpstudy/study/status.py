@@ -19,7 +19,14 @@ from optuna.trial import TrialState
 
 from ..errors import ConfigError
 from ..storage import open_storage, redact
-from ..storage.queries import best_trial, carried_seeds_in_flight, complete_trial_seconds, trial_counts, trial_times
+from ..storage.queries import (
+    best_trial,
+    carried_seeds_in_flight,
+    complete_trial_seconds,
+    trial_attr,
+    trial_counts,
+    trial_times,
+)
 from .names import SPEC_ATTR
 
 __all__ = ["StudyStatus", "find_study", "list_studies", "study_status"]
@@ -51,7 +58,7 @@ class StudyStatus:
     counts: dict[str, int]
     best: dict[str, Any] | None
     mean_trial_seconds: float | None  #: its seeds' wall time, carried and resumed ones in full
-    running: list[dict[str, Any]]
+    running: list[dict[str, Any]]  #: number, seconds, and in_flight: the worker's last word on its seed
     carried: list[dict[str, Any]]  #: retries waiting or running with the seeds a stopped run finished
     sampler: str
     pruner: str
@@ -82,8 +89,10 @@ def study_status(study_name: str, storage_url: str | None = None) -> StudyStatus
             "reached": b.user_attrs.get("reached"),
         }
     now = time.time()
+    in_flight = {n: v for n, _, v in trial_attr(study, "in_flight", (TrialState.RUNNING,)) if isinstance(v, dict)}
     running = [
-        {"number": t.number, "seconds": now - t.start.timestamp() if t.start else None}
+        {"number": t.number, "seconds": now - t.start.timestamp() if t.start else None,
+         "in_flight": in_flight.get(t.number)}
         for t in times
         if t.state == TrialState.RUNNING
     ]

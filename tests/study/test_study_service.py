@@ -391,6 +391,38 @@ def test_status_names_the_seeds_a_waiting_retry_carries(tmp_path: Path, quick_sp
             in capsys.readouterr().out)
 
 
+
+def test_status_shows_where_a_running_trial_s_seed_is(tmp_path: Path, quick_spec, cache_dir: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """A worker on another machine says, through the storage, which seed it runs and how far it is;
+    the record goes once the trial's seeds are done and is not carried into a retry."""
+    from acpstudy.formatting import format_status
+    from acpstudy.objectives import objective
+    from acpstudy.objectives.objective import RESULT_ATTRS
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    create_study("flight", quick_spec(method="np", budget=512, seeds=(0, 1)), storage_url=url, cache_dir=cache_dir)
+    monkeypatch.setattr(objective, "PROGRESS_EVERY", 0.0)  # every evaluation writes it
+    seen: list[tuple[dict, str]] = []
+    report = optuna.Trial.report
+
+    def report_and_look(self: optuna.Trial, value: float, step: int) -> None:
+        status = study_status("flight", url)  # what another process reads mid-seed
+        seen.append((status.running[0]["in_flight"], format_status(status)))
+        report(self, value, step)
+
+    monkeypatch.setattr(optuna.Trial, "report", report_and_look)
+    run_worker("flight", url, n_trials=1, cache_dir=cache_dir)
+    assert seen, "the trial reported no evaluation"
+    seeds = [f["seed"] for f, _ in seen]
+    assert seeds == sorted(seeds) and set(seeds) == {0, 1}
+    last, text = seen[-1]
+    assert last["steps"] > 0 and isinstance(last["return"], float)
+    assert f"seed 1 at {last['steps']:,} of 512 steps, return {last['return']:,.1f}" in text
+    (done,) = optuna.load_study(study_name="flight", storage=url).trials
+    assert done.user_attrs["in_flight"] is None and "in_flight" in RESULT_ATTRS
+
+
 # -- the artifact folder, from any working directory (issue 13) ------------------------------------
 
 
