@@ -69,8 +69,8 @@ STORAGE=sqlite:///$WORK
 # its measured target at 112k, acpstudy/reference/measured_targets.csv; not Swimmer: ours reached
 # at 188k on its first seed, so 3 seeds, 2026-12-20; not Walker2d: ours reached at 754k on its
 # first seed, so 3 seeds, 2026-12-20; not HalfCheetah: ours reached at 698k on its first seed, so
-# 3 seeds, 2026-12-20)
-NP_ONE_SEED=${NP_ONE_SEED:-"Humanoid-v5 FetchPush-v4 FetchPickAndPlace-v4 FetchSlide-v4 FetchReach-v4"}
+# 3 seeds, 2026-12-20; not FetchReach: ours reached at 201k on its first seed, so 3 seeds, 2026-12-22)
+NP_ONE_SEED=${NP_ONE_SEED:-"Humanoid-v5 FetchPush-v4 FetchPickAndPlace-v4 FetchSlide-v4"}
 PPO=ppo.learning_rate,ppo.n_steps,ppo.n_epochs,ppo.clip_range
 BC=bc.learning_rate,bc.epochs
 mkdir -p runs "$(dirname "$COMMITTED")"
