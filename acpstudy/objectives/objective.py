@@ -86,21 +86,22 @@ def value_rule(shortfall: Shortfall | None = None) -> str:
     return (f"{VALUE_RULE}, plus budget * (G_tar - best) / (G_tar - R_0) clipped to [0, 1] (best: the seed's best "
             f"evaluated mean return; G_tar {shortfall.target:.6g}, R_0 {shortfall.r0:.6g})")
 
-#: The user attributes a run of the objective writes on its trial (a retry starts without them).
-RESULT_ATTRS = frozenset({
-    "params", "seeds", "provenance", "worker", "config", "per_seed", "curves", "wall_seconds", "value_rule",
-    "n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached", "n_reached", "final_return", "artifacts", "failure",
-    "in_flight",  # IN_FLIGHT_ATTR
-})
-
-#: The user attribute of a retried trial with the seeds its failed run finished
-#: (:func:`acpstudy.study.retry.carried_seeds`): the retry runs only the seeds still missing.
-RESUMED_ATTR = "resumed"
 #: The seed a RUNNING trial runs now, written at its start and with every progress line (every
 #: :data:`PROGRESS_EVERY` seconds): ``seed``, ``steps`` (fine-tuning's), ``return`` (the last
 #: evaluation's mean, None before the first), ``at`` (Unix time); None once the trial's seeds are
 #: done. ``study status`` reads it, so that a worker on another machine shows where it is.
 IN_FLIGHT_ATTR = "in_flight"
+
+#: The user attributes a run of the objective writes on its trial (a retry starts without them).
+RESULT_ATTRS = frozenset({
+    "params", "seeds", "provenance", "worker", "config", "per_seed", "curves", "wall_seconds", "value_rule",
+    "n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached", "n_reached", "final_return", "artifacts", "failure",
+    IN_FLIGHT_ATTR,
+})
+
+#: The user attribute of a retried trial with the seeds its failed run finished
+#: (:func:`acpstudy.study.retry.carried_seeds`): the retry runs only the seeds still missing.
+RESUMED_ATTR = "resumed"
 
 
 def reached_within_budget(result: PipelineResult, budget: int) -> bool:
@@ -279,13 +280,17 @@ class Objective:
         assert target is not None  # PipelineConfig checks it
 
         last_line = [time.monotonic()]
-        trial.set_user_attr(IN_FLIGHT_ATTR, {"seed": config.seed, "steps": 0, "return": None, "at": time.time()})
+
+        def in_flight(steps: int, mean_return: float | None) -> None:
+            trial.set_user_attr(IN_FLIGHT_ATTR, {"seed": config.seed, "steps": steps, "return": mean_return,
+                                                 "at": time.time()})
+
+        in_flight(0, None)
 
         def report(steps: int, mean_return: float) -> None:
             if time.monotonic() - last_line[0] >= PROGRESS_EVERY:
                 last_line[0] = time.monotonic()
-                trial.set_user_attr(IN_FLIGHT_ATTR, {"seed": config.seed, "steps": int(steps),
-                                                     "return": float(mean_return), "at": time.time()})
+                in_flight(int(steps), float(mean_return))
                 progress_log.info("trial %d seed %d: %s steps of %s, return %.5g (G_tar %.5g)", trial.number,
                                   config.seed, f"{steps:,}", f"{self.budget:,}", mean_return, target)
             step = trial_step(index, steps, self.budget)

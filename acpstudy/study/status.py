@@ -94,7 +94,6 @@ def study_status(study_name: str, storage_url: str | None = None) -> StudyStatus
         {"number": t.number, "seconds": now - t.start.timestamp() if t.start else None,
          "in_flight": in_flight.get(t.number)}
         for t in times
-        if t.state == TrialState.RUNNING
     ]
     return StudyStatus(
         name=study_name,
