@@ -29,7 +29,9 @@
 # the paper's Table I), NP_BUDGET (default 1000000, the paper's), WORKERS (default 1), SEARCH
 # (1: after the default pass, Optuna searches of ACP and AP in studies <task>-<method>-search, so that each
 # cell holds TRIALS trials with the default pass; default 0),
-# TRIALS (default 8), STARTUP (TPE's random start-up trials in a search, default 4: with TPE's own
+# TRIALS (default 8), SEARCH_SEEDS (seeds per search trial, default 3; 1 screens on seed 0 and
+# re-evaluates the best on 3 fresh seeds), REEVAL (1: re-evaluate each task's ACP and AP best
+# trials after its searches; default 1 when SEARCH_SEEDS < 3, else 0), STARTUP (TPE's random start-up trials in a search, default 4: with TPE's own
 # 10, a search of 7 sampled trials would be random sampling throughout), MISS_VALUE (how the searches count a seed that misses G_tar: shortfall, the
 # default, ranks misses by how close their best return came, so that a search on a task no
 # configuration reaches still learns; budget: every miss the same; the default pass keeps budget), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy),
@@ -56,6 +58,8 @@ EVAL_FAR=${EVAL_FAR:-}
 WORKERS=${WORKERS:-1}
 SEARCH=${SEARCH:-0}
 TRIALS=${TRIALS:-8}
+SEARCH_SEEDS=${SEARCH_SEEDS:-3}
+REEVAL=${REEVAL:-$([ "$SEARCH_SEEDS" -lt 3 ] && echo 1 || echo 0)}
 STARTUP=${STARTUP:-4}
 MISS_VALUE=${MISS_VALUE:-shortfall}
 SWEEPS=${SWEEPS:-}
@@ -160,9 +164,21 @@ done
 # --update: a search begun with other sampler options (before STARTUP existed, TPE's 10) takes these.
 SEARCH_FLAGS=(--no-default-trial --sampler tpe --sampler-option "n_startup_trials=$STARTUP" --pruner median
   --miss-value "$MISS_VALUE" --update)
+# SEARCH_SEEDS=1 screens: each trial runs seed 0 only (a third of the cost), and the best trial of
+# each tuning study of the cell is then re-evaluated on 3 fresh seeds (1000-1002), which the cell
+# takes; a one-seed trial is never a cell before that (acpstudy.reports.collect._rank).
 for task in $TASKS; do
   [[ " $shipped " == *" $task "* ]] || continue
-  study "$task" acp "$((TRIALS - 1))" "$BUDGET" 3 --study "$task-acp-search" "${SEARCH_FLAGS[@]}" \
+  study "$task" acp "$((TRIALS - 1))" "$BUDGET" "$SEARCH_SEEDS" --study "$task-acp-search" "${SEARCH_FLAGS[@]}" \
     --search "$PPO,$BC,critic.learning_rate,n_rol,tau"
-  study "$task" ap "$((TRIALS - 1))" "$BUDGET" 3 --study "$task-ap-search" "${SEARCH_FLAGS[@]}" --search "$PPO,$BC"
+  study "$task" ap "$((TRIALS - 1))" "$BUDGET" "$SEARCH_SEEDS" --study "$task-ap-search" "${SEARCH_FLAGS[@]}" \
+    --search "$PPO,$BC"
+  if [ "$REEVAL" = 1 ]; then
+    echo "== $task: re-evaluating the best trials of ACP and AP on fresh seeds ($(date -u +%FT%TZ))"
+    scratch=$(mktemp -d)  # the export's tables of this one task; the committed ones come from the wrap-up
+    "$BIN/acpstudy" export --storage "$STORAGE" --task "$task" --reeval-method acp --reeval-method ap \
+      --workers "$WORKERS" --no-dashboard --out "$scratch" > /dev/null
+    rm -rf "$scratch"
+    checkpoint
+  fi
 done

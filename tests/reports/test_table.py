@@ -132,6 +132,19 @@ def test_a_cell_that_reached_on_more_seeds_ranks_before_one_that_reached_on_none
     assert two.penalised() == [3100.0, 10_100.0, 5100.0]
 
 
+def test_a_screening_search_s_one_seed_trial_is_a_cell_only_once_re_evaluated() -> None:
+    """A search on one seed per trial (table1.sh's SEARCH_SEEDS=1) ranks its trials on seed 0
+    alone; its best beats the 3-seed default pass only after its 3 fresh seeds."""
+    from acpstudy.reports.collect import _rank
+
+    ip = "InvertedPendulum-v5"
+    default = dataclasses.replace(_result(ip, "acp", [9000, 9000, 9000]), reevaluated=False, budget=BUDGET)
+    lucky = dataclasses.replace(_result(ip, "acp", [1000]), reevaluated=False, budget=BUDGET)
+    assert min([lucky, default], key=_rank) is default
+    fresh = dataclasses.replace(_result(ip, "acp", [4000, None, 6000]), reevaluated=True, budget=BUDGET)
+    assert min([lucky, default, fresh], key=_rank) is fresh
+
+
 def test_the_measured_penalised_mean_leaves_out_tasks_where_both_missed_everywhere(collection: Collection) -> None:
     hopper = "Hopper-v5"  # NP and ACP miss every seed: NP's 1e6 budget against ACP's 10k is no saving
     collection.results[(hopper, "np")] = dataclasses.replace(_result(hopper, "np", [None], pre=0), budget=1_000_000)
