@@ -231,11 +231,8 @@ def _rank(r: MethodResult) -> tuple[int, int, int, float]:
     """Re-evaluated first; then more seeds first (a screening search's one-seed trial is a cell only
     once re-evaluated); then every seed reached, by n_tot; then by the penalised mean (a search
     trial that reached on 2 of 3 seeds beats a default pass that reached on none)."""
-    first = (0 if r.reevaluated else 1, -len(r.per_seed))
-    if r.reached:
-        return (*first, 0, r.mean("n_tot"))
-    pen = r.penalised_mean()
-    return (*first, 1, math.inf if pen is None else pen)
+    pen = r.mean("n_tot") if r.reached else r.penalised_mean()
+    return (0 if r.reevaluated else 1, -len(r.per_seed), 0 if r.reached else 1, math.inf if pen is None else pen)
 
 
 def _method_result(storage: Any, study: optuna.Study, spec: StudyInfo, best: FrozenTrial,
