@@ -176,10 +176,9 @@ for task in $TASKS; do
   if [ "$REEVAL" = 1 ]; then
     echo "== $task: re-evaluating the best trials of ACP and AP on fresh seeds ($(date -u +%FT%TZ))"
     scratch=$(mktemp -d)  # the export's tables of this one task; the committed ones come from the wrap-up
-    # Two queues on one storage would both start the same pending re-evaluation (two trials, the
-    # cell their better one): one at a time, the second then finds them done.
-    lock=(); command -v flock > /dev/null && lock=(flock "$WORK.reeval.lock")
-    "${lock[@]}" "$BIN/acpstudy" export --storage "$STORAGE" --task "$task" --reeval-method acp --reeval-method ap \
+    # Two queues on one storage may both reach this: a re-evaluation study's worker waits while
+    # its one trial runs elsewhere (acpstudy.study.worker), so none gets a second trial.
+    "$BIN/acpstudy" export --storage "$STORAGE" --task "$task" --reeval-method acp --reeval-method ap \
       --workers "$WORKERS" --no-dashboard --out "$scratch" > /dev/null
     rm -rf "$scratch"
     checkpoint
