@@ -61,6 +61,8 @@ class SeedResult:
     t_ext: int | None = None  #: the extended step limit used (ACP)
     wall_seconds: Mapping[str, int | float] = field(default_factory=dict)  #: per stage, seconds
     critic_heldout_ev: float | None = None  #: ACP: the pretrained critic's explained variance on held-out episodes
+    #: ACP: rollout states that were the critic's targets (0: the critic stayed untrained; None: not recorded)
+    critic_targets: int | None = None
     resumed_at: tuple[int, ...] = ()  #: fine-tuning steps of the checkpoints the seed resumed from
 
     def __post_init__(self) -> None:
@@ -86,6 +88,7 @@ class SeedResult:
             "t_ext": self.t_ext,
             "wall_seconds": dict(self.wall_seconds),
             "critic_heldout_ev": self.critic_heldout_ev,
+            **({} if self.critic_targets is None else {"critic_targets": self.critic_targets}),
             **({"resumed_at": list(self.resumed_at)} if self.resumed_at else {}),
         }
 
@@ -109,6 +112,7 @@ class SeedResult:
             t_ext=None if d.get("t_ext") is None else int(d["t_ext"]),
             wall_seconds={str(k): _count(wall, k) for k in wall},
             critic_heldout_ev=None if d.get("critic_heldout_ev") is None else float(_count(d, "critic_heldout_ev")),
+            critic_targets=None if d.get("critic_targets") is None else int(_count(d, "critic_targets")),
             resumed_at=tuple(int(s) for s in d.get("resumed_at") or ()),
         )
 

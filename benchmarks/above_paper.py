@@ -71,6 +71,7 @@ class Row:
     best: float | None
     final: float | None
     ev: float | None
+    untrained: str | None = None  #: why the critic had no targets (a blank EV), from the records
 
     @property
     def kind(self) -> str:
@@ -110,7 +111,34 @@ def row_of(result: MethodResult, trivial: float | None, expert: str) -> Row:
         best=_mean(bests),
         final=_mean([norm(s.final_return) for s in result.per_seed]),
         ev=_mean([s.critic_heldout_ev for s in result.per_seed]),
+        untrained=untrained_critic(result),
     )
+
+
+def untrained_critic(result: MethodResult) -> str | None:
+    """Why no seed of an ACP cell has a held-out EV, or None if one has.
+
+    A state is the critic's target only if T_ext - T recorded steps follow it or its episode
+    terminated (``acpstudy.pretraining.critic_targets``); with no target the critic is not
+    pretrained at all. (Held out: whole episodes, or the tail of a single one, so any target set
+    of two or more states has an EV.) Seeds record their target count since the twenty-first
+    session; for older ones the rollout length against T_ext - T says it.
+    """
+    seeds = result.per_seed
+    if not seeds or any(s.critic_heldout_ev is not None for s in seeds):
+        return None
+    counts = [s.critic_targets for s in seeds if s.critic_targets is not None]
+    tail = next((s.t_ext for s in seeds if s.t_ext), None)
+    tail = None if tail is None else tail - get_task(result.task).time_limit
+    n_rol = max(s.n_rol for s in seeds)
+    if counts and max(counts) == 0:
+        why = "0 targets recorded"
+    elif tail is not None and n_rol < tail:
+        why = (f"n_rol = {n_rol:,.0f} steps, shorter than the T_ext - T = {tail:,} steps a state's "
+               "return needs after it, and no rollout episode terminated")
+    else:
+        return "no EV recorded"
+    return f"{why}: the critic stayed untrained (ACP's critic pretraining did nothing on this task)"
 
 
 def _f(v: float | None, fmt: str = ".2f") -> str:
@@ -130,10 +158,8 @@ def table(rows: list[Row], missing: list[str]) -> str:
     for r in rows:
         kinds.setdefault(r.kind, []).append(r.task)
     summary = [f"* **{k}** ({len(v)}): {', '.join(v)}" for k, v in kinds.items()]
-    no_ev = [r.task for r in rows if r.ev is None]
-    if no_ev:  # validation_split holds out whole episodes; one rollout episode leaves none
-        summary += ["", f"Critic EV blank ({', '.join(no_ev)}): none recorded. Whole episodes are held out, "
-                    "so rollouts of a single episode (n_rol at most T, no early end) leave none."]
+    notes = [f"Critic EV blank ({r.task}): {r.untrained}." for r in rows if r.untrained]
+    summary += [""] + notes if notes else []
     return "\n".join([__doc__.split("\n\n")[0], "", *lines, "", *summary]) + "\n"
 
 

@@ -228,6 +228,15 @@ def test_the_seed_record_keeps_the_critics_held_out_fit() -> None:
     assert record.critic_heldout_ev == 0.5679
     assert SeedResult.from_dict(record.to_dict()) == record
     assert seed_result(_result(400, True), 10_000).critic_heldout_ev is None  # AP: no critic pretrained
+    # how many rollout states were targets: 0 says the critic stayed untrained (every return cut
+    # short by more than tau, Swimmer's n_rol = 1000 < T_ext - T), which a blank EV alone does not
+    targets = {"kept": 0, "episodes": 0, "after_time_limit": 0, "short_tail": 1000}
+    untrained = dataclasses.replace(_result(400, True, n_rol=1000), method="acp", critic_targets=targets)
+    kept = seed_result(untrained, 10_000)
+    assert kept.critic_targets == 0 and kept.critic_heldout_ev is None
+    assert SeedResult.from_dict(kept.to_dict()) == kept and kept.to_dict()["critic_targets"] == 0
+    ap = seed_result(_result(400, True), 10_000)
+    assert ap.critic_targets is None and "critic_targets" not in ap.to_dict()  # old records read as before
 
 
 def test_a_retried_trial_keeps_the_seeds_its_failed_run_finished(ip_task: TaskSpec, ip_expert: Expert,
