@@ -1,4 +1,4 @@
-"""Read the studies of a storage into what the reports need, and re-evaluate best trials.
+"""Read the studies of a storage into what the reports need (re-evaluation: :mod:`.reeval`).
 
 A method of a task is represented by the best COMPLETE trial of its tuning studies, re-run on
 fresh seeds (1000, 1001, 1002 by default: the searches use 0, 1, 2) so that a table is not the
@@ -18,30 +18,25 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import statistics
-import subprocess
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from ..errors import ConfigError
-from ..methods import METHODS
 from ..records import SeedCurve, SeedResult, SeedSummary, penalised_steps
-from ..storage import StorageOptions, open_storage, redact
+from ..storage import open_storage, redact
 from ..storage.queries import best_trial, trial_counts
-from ..study.names import EXPERT_ATTR, SPEC_ATTR
+from ..study.names import SPEC_ATTR
 from .targets import one_target_per_task, superseded
 
 if TYPE_CHECKING:
     from ..study.spec import StudySpec
 
-__all__ = ["Collection", "MethodResult", "StudyInfo", "SweepResult", "collect", "reevaluate"]
+__all__ = ["Collection", "MethodResult", "StudyInfo", "SweepResult", "collect", "reeval_name", "reeval_spec"]
 
 REEVAL_SEEDS = (1000, 1001, 1002)
 
@@ -300,100 +295,3 @@ def reeval_spec(spec: StudySpec, best: FrozenTrial, seeds: Iterable[int]) -> Stu
     fixed = {**spec.space.fixed, **{k: v for k, v in params.items() if k != "tau_fraction"}}
     return dataclasses.replace(spec, space=SearchSpace((), fixed), seeds=tuple(seeds), sampler="random",
                                sampler_options={}, pruner="none", pruner_options={}, purpose="reeval")
-
-
-def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SEEDS,
-                       methods: Iterable[str] = tuple(METHODS),
-                       tasks: Iterable[str] | None = None) -> list[str]:
-    """Create (or find) the re-evaluation study of each tuning study's best trial (of ``tasks``
-    only, if given).
-
-    Returns the names of those that still lack a finished trial.
-    """
-    from ..study.artifacts import study_artifact_location
-    from ..study.service import create_study
-    from ..study.spec import StudySpec
-
-    storage = open_storage(storage_url, heartbeat=False, create=False)
-    names = {s.study_name: s for s in storage.get_all_studies()}
-    seeds = tuple(seeds)
-    wanted_methods, wanted_tasks = set(methods), None if tasks is None else set(tasks)
-    pending = []
-    for name, summary in sorted(names.items()):
-        raw = summary.user_attrs.get(SPEC_ATTR)
-        if raw is None:
-            continue
-        try:
-            spec = StudySpec.from_dict(raw)
-        except (ConfigError, KeyError, TypeError, ValueError):
-            continue  # collect() reports it
-        if spec.purpose != "tune" or spec.method not in wanted_methods:
-            continue
-        if wanted_tasks is not None and spec.task not in wanted_tasks:
-            continue
-        study = optuna.load_study(study_name=name, storage=storage)
-        best = _best(study)
-        if best is None:
-            continue
-        rname = reeval_name(name, best.number)
-        if rname not in names:
-            rstudy, _ = create_study(rname, reeval_spec(spec, best, seeds), storage_url=storage_url,
-                                     artifacts=study_artifact_location(study, storage_url), build_expert=False)
-            rstudy.set_user_attr("acpstudy.reeval_of", {"study": name, "trial": best.number, "value": best.value})
-            for attr in (EXPERT_ATTR, "acpstudy.demonstrations"):
-                if attr in study.user_attrs:
-                    rstudy.set_user_attr(attr, study.user_attrs[attr])  # the same expert, no rebuild
-        else:
-            rstudy = optuna.load_study(study_name=rname, storage=storage)
-        if _best(rstudy) is None:
-            pending.append(rname)
-    return pending
-
-
-def reevaluate(storage_url: str | None, *, seeds: Iterable[int] = REEVAL_SEEDS, workers: int = 1,
-               cache_dir: Path | None = None, progress: bool = True,
-               tasks: Iterable[str] | None = None, methods: Iterable[str] | None = None) -> list[str]:
-    """Re-run every tuning study's best trial on fresh seeds, ``workers`` studies at a time
-    (of ``tasks`` and ``methods`` only, if given).
-
-    Each pending re-evaluation runs as one ``acpstudy worker`` process (torch on one thread).
-    Returns the problems (worker failures) as lines.
-    """
-    from ..study.spawn import worker_command
-
-    pending = plan_reevaluations(storage_url, seeds, tasks=tasks,
-                                 **({} if methods is None else {"methods": methods}))
-    problems: list[str] = []
-    if not pending:
-        return problems
-    env = {**os.environ, "ACPSTUDY_TORCH_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(pending), desc="re-evaluating best trials", unit="study")
-    queue = list(pending)
-    running: list[tuple[str, subprocess.Popen[bytes]]] = []
-    try:
-        while queue or running:
-            while queue and len(running) < workers:
-                name = queue.pop(0)
-                cmd = worker_command(name, storage_url, n_trials=1, cache_dir=cache_dir, artifacts=None, worker_index=0,
-                                     options=StorageOptions())
-                running.append((name, subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)))
-            time.sleep(0.5)
-            for name, proc in [r for r in running if r[1].poll() is not None]:
-                running.remove((name, proc))
-                if proc.returncode != 0:
-                    problems.append(f"re-evaluation {name}: worker exited with {proc.returncode}")
-                if bar is not None:
-                    bar.update(1)
-    except KeyboardInterrupt:
-        for _, p in running:
-            p.terminate()
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-    return problems
-

@@ -26,7 +26,8 @@ from ..storage import open_storage
 from ..tasks import PAPER_TASKS
 from . import figures as F
 from .ablations import ablation_csv, ablation_markdown, ablation_table
-from .collect import REEVAL_SEEDS, Collection, collect, reevaluate
+from .collect import REEVAL_SEEDS, Collection, collect
+from .reeval import reevaluate
 from .table import Table, table_one, to_csv, to_latex, to_markdown
 
 __all__ = ["FORMATS", "ExportReport", "export"]

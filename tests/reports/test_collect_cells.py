@@ -8,7 +8,8 @@ from pathlib import Path
 
 import optuna
 
-from acpstudy.reports.collect import collect, plan_reevaluations
+from acpstudy.reports.collect import collect
+from acpstudy.reports.reeval import plan_reevaluations
 from acpstudy.study import StudySpec, create_study, run_worker
 
 

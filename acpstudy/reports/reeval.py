@@ -1,0 +1,151 @@
+"""Re-run each tuning study's best trial on fresh seeds (the studies :mod:`.collect` prefers).
+
+A re-evaluation is a study of its own, ``<study>.reeval-t<trial>`` (:func:`.collect.reeval_name`),
+whose one trial has every parameter fixed to the best trial's values (:func:`.collect.reeval_spec`).
+Several processes may re-evaluate one storage at once (``benchmarks/table1.sh`` on both cores): each
+starts first the pending studies no other process is running, so that two of them work on two
+studies instead of one waiting on the other's trial.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+import optuna
+from optuna.trial import TrialState
+
+from ..errors import ConfigError
+from ..methods import METHODS
+from ..storage import StorageOptions, open_storage
+from ..storage.queries import best_trial, trial_counts
+from ..study.names import EXPERT_ATTR, SPEC_ATTR
+from .collect import REEVAL_SEEDS, reeval_name, reeval_spec
+
+__all__ = ["next_pending", "plan_reevaluations", "reevaluate"]
+
+
+def next_pending(storage_url: str | None, queue: list[str]) -> tuple[int, bool]:
+    """(index in ``queue`` of the study to start next, whether it still lacks a finished trial).
+
+    The first study with no RUNNING trial (another process is running it), else the first one: its
+    worker then waits on that trial, or retries it if its process died (heartbeats), as before.
+    """
+    storage = open_storage(storage_url, heartbeat=False, create=False, write=False)
+    first_busy: tuple[int, bool] | None = None
+    for i, name in enumerate(queue):
+        counts = trial_counts(optuna.load_study(study_name=name, storage=storage))
+        if counts[TrialState.COMPLETE] or counts[TrialState.PRUNED]:
+            return i, False  # finished elsewhere meanwhile: nothing to start
+        if not counts[TrialState.RUNNING]:
+            return i, True
+        if first_busy is None:
+            first_busy = (i, True)
+    return first_busy or (0, True)
+
+
+def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SEEDS,
+                       methods: Iterable[str] = tuple(METHODS),
+                       tasks: Iterable[str] | None = None) -> list[str]:
+    """Create (or find) the re-evaluation study of each tuning study's best trial (of ``tasks``
+    only, if given).
+
+    Returns the names of those that still lack a finished trial.
+    """
+    from ..study.artifacts import study_artifact_location
+    from ..study.service import create_study
+    from ..study.spec import StudySpec
+
+    storage = open_storage(storage_url, heartbeat=False, create=False)
+    names = {s.study_name: s for s in storage.get_all_studies()}
+    seeds = tuple(seeds)
+    wanted_methods, wanted_tasks = set(methods), None if tasks is None else set(tasks)
+    pending = []
+    for name, summary in sorted(names.items()):
+        raw = summary.user_attrs.get(SPEC_ATTR)
+        if raw is None:
+            continue
+        try:
+            spec = StudySpec.from_dict(raw)
+        except (ConfigError, KeyError, TypeError, ValueError):
+            continue  # collect() reports it
+        if spec.purpose != "tune" or spec.method not in wanted_methods:
+            continue
+        if wanted_tasks is not None and spec.task not in wanted_tasks:
+            continue
+        study = optuna.load_study(study_name=name, storage=storage)
+        best = best_trial(study)
+        if best is None:
+            continue
+        rname = reeval_name(name, best.number)
+        if rname not in names:
+            # another process planning the same storage may create it at the same moment: then
+            # create_study resumes that one, and the attributes below are the same values
+            rstudy, _ = create_study(rname, reeval_spec(spec, best, seeds), storage_url=storage_url,
+                                     artifacts=study_artifact_location(study, storage_url), build_expert=False)
+            rstudy.set_user_attr("acpstudy.reeval_of", {"study": name, "trial": best.number, "value": best.value})
+            for attr in (EXPERT_ATTR, "acpstudy.demonstrations"):
+                if attr in study.user_attrs:
+                    rstudy.set_user_attr(attr, study.user_attrs[attr])  # the same expert, no rebuild
+        else:
+            rstudy = optuna.load_study(study_name=rname, storage=storage)
+        if best_trial(rstudy) is None:
+            pending.append(rname)
+    return pending
+
+
+def reevaluate(storage_url: str | None, *, seeds: Iterable[int] = REEVAL_SEEDS, workers: int = 1,
+               cache_dir: Path | None = None, progress: bool = True,
+               tasks: Iterable[str] | None = None, methods: Iterable[str] | None = None) -> list[str]:
+    """Re-run every tuning study's best trial on fresh seeds, ``workers`` studies at a time
+    (of ``tasks`` and ``methods`` only, if given).
+
+    Each pending re-evaluation runs as one ``acpstudy worker`` process (torch on one thread).
+    Returns the problems (worker failures) as lines.
+    """
+    from ..study.spawn import worker_command
+
+    pending = plan_reevaluations(storage_url, seeds, tasks=tasks,
+                                 **({} if methods is None else {"methods": methods}))
+    problems: list[str] = []
+    if not pending:
+        return problems
+    env = {**os.environ, "ACPSTUDY_TORCH_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(pending), desc="re-evaluating best trials", unit="study")
+    queue = list(pending)
+    running: list[tuple[str, subprocess.Popen[bytes]]] = []
+    try:
+        while queue or running:
+            while queue and len(running) < workers:
+                index, needed = next_pending(storage_url, queue)
+                name = queue.pop(index)
+                if not needed:
+                    if bar is not None:
+                        bar.update(1)
+                    continue
+                cmd = worker_command(name, storage_url, n_trials=1, cache_dir=cache_dir, artifacts=None, worker_index=0,
+                                     options=StorageOptions())
+                running.append((name, subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)))
+            time.sleep(0.5)
+            for name, proc in [r for r in running if r[1].poll() is not None]:
+                running.remove((name, proc))
+                if proc.returncode != 0:
+                    problems.append(f"re-evaluation {name}: worker exited with {proc.returncode}")
+                if bar is not None:
+                    bar.update(1)
+    except KeyboardInterrupt:
+        for _, p in running:
+            p.terminate()
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    return problems
+
