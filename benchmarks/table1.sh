@@ -176,8 +176,11 @@ for task in $TASKS; do
   if [ "$REEVAL" = 1 ]; then
     echo "== $task: re-evaluating the best trials of ACP and AP on fresh seeds ($(date -u +%FT%TZ))"
     scratch=$(mktemp -d)  # the export's tables of this one task; the committed ones come from the wrap-up
-    # Two queues on one storage may both reach this: a re-evaluation study's worker waits while
-    # its one trial runs elsewhere (acpstudy.study.worker), so none gets a second trial.
+    # Two queues on one storage may both reach this: the one that plans a re-evaluation study the
+    # other just created resumes it, each starts first one no other process is running
+    # (acpstudy/reports/reeval.py), and a worker waits while a study's one trial runs elsewhere
+    # (acpstudy.study.worker), so none gets a second trial. (2026-12-22: the second queue's
+    # creation of the same study failed, DuplicatedStudyError, and ended its task entry.)
     "$BIN/acpstudy" export --storage "$STORAGE" --task "$task" --reeval-method acp --reeval-method ap \
       --workers "$WORKERS" --no-dashboard --out "$scratch" > /dev/null
     rm -rf "$scratch"

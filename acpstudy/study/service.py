@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import os
 import tempfile
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -113,35 +114,12 @@ def create_study(
     expert = load_expert(expert_file, task) if expert_file else None
     storage = open_storage(storage_url, heartbeat=False)
     if name in _study_names(storage):
-        study = optuna.load_study(study_name=name, storage=storage)
-        direction = study.direction.name.lower()
-        if direction != spec.direction:
-            raise ConfigError(f"study {name!r} exists with direction {direction}, not {spec.direction}: "
-                              "choose another --study name")
-        existing = study.user_attrs.get(SPEC_ATTR)
-        if existing is None:
-            raise ConfigError(f"study {name!r} exists but was not created by acpstudy")
-        old = StudySpec.from_dict(existing)
-        if old.identity() != spec.identity():
-            raise ConfigError(
-                f"study {name!r} exists for task {old.task}, method {old.method}, direction {old.direction}; "
-                f"not {spec.task}, {spec.method}, {spec.direction}: choose another study name"
-            )
-        changes = old.differences(spec)
-        if changes:
-            frozen = list(dict.fromkeys(field for field, _ in changes if field not in UPDATABLE))
-            if frozen or not update:
-                advice = (f"{', '.join(frozen)} cannot change once trials ran: give the study's own or another "
-                          "study name" if frozen else "pass update=True to change them")
-                raise ConfigError(f"study {name!r} exists with other settings: {'; '.join(c for _, c in changes)} "
-                                  f"({advice})")
-            study.set_user_attr(SPEC_ATTR, spec.to_dict())
-            log.warning("study %s updated: %s", name, "; ".join(c for _, c in changes))
-        else:
-            log.info("study %s exists: resuming it", name)
-        return study, False
+        return _resume(optuna.load_study(study_name=name, storage=storage), spec, update), False
     location = record_artifact_location(artifacts or default_artifact_location(storage_url))
-    study = optuna.create_study(study_name=name, storage=storage, direction="minimize")
+    try:
+        study = optuna.create_study(study_name=name, storage=storage, direction="minimize")
+    except optuna.exceptions.DuplicatedStudyError:  # another process created it since the check
+        return _resume(_created_elsewhere(storage, name), spec, update), False
     study.set_user_attr(SPEC_ATTR, spec.to_dict())
     study.set_user_attr("acpstudy.created", collect_provenance().to_dict())
     study.set_user_attr("acpstudy.task", task.to_dict())
@@ -163,6 +141,46 @@ def create_study(
     elif build_expert and spec.method != NP:
         ensure_expert(study, spec, cache_dir=cache_dir, artifacts=location, progress=progress)
     return study, True
+
+
+def _resume(study: optuna.Study, spec: StudySpec, update: bool) -> optuna.Study:
+    """The existing study ``study``, if its definition matches ``spec`` (or may be updated to it)."""
+    name = study.study_name
+    direction = study.direction.name.lower()
+    if direction != spec.direction:
+        raise ConfigError(f"study {name!r} exists with direction {direction}, not {spec.direction}: "
+                          "choose another --study name")
+    existing = study.user_attrs.get(SPEC_ATTR)
+    if existing is None:
+        raise ConfigError(f"study {name!r} exists but was not created by acpstudy")
+    old = StudySpec.from_dict(existing)
+    if old.identity() != spec.identity():
+        raise ConfigError(
+            f"study {name!r} exists for task {old.task}, method {old.method}, direction {old.direction}; "
+            f"not {spec.task}, {spec.method}, {spec.direction}: choose another study name"
+        )
+    changes = old.differences(spec)
+    if changes:
+        frozen = list(dict.fromkeys(field for field, _ in changes if field not in UPDATABLE))
+        if frozen or not update:
+            advice = (f"{', '.join(frozen)} cannot change once trials ran: give the study's own or another "
+                      "study name" if frozen else "pass update=True to change them")
+            raise ConfigError(f"study {name!r} exists with other settings: {'; '.join(c for _, c in changes)} "
+                              f"({advice})")
+        study.set_user_attr(SPEC_ATTR, spec.to_dict())
+        log.warning("study %s updated: %s", name, "; ".join(c for _, c in changes))
+    else:
+        log.info("study %s exists: resuming it", name)
+    return study
+
+
+def _created_elsewhere(storage: BaseStorage, name: str, wait: float = 30.0) -> optuna.Study:
+    """A study another process has just created, once its definition is stored (its first write)."""
+    study = optuna.load_study(study_name=name, storage=storage)
+    deadline = time.monotonic() + wait
+    while SPEC_ATTR not in study.user_attrs and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return study
 
 
 def name_the_objective(study: optuna.Study) -> None:

@@ -33,6 +33,23 @@ def test_a_study_describes_itself_and_resumes(tmp_path: Path, quick_spec, cache_
     assert loaded.user_attrs[SPEC_ATTR]["task"] == "InvertedPendulum-v5"
 
 
+def test_a_study_another_process_creates_between_the_check_and_the_creation_is_resumed(
+        tmp_path: Path, quick_spec, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two queues of table1.sh planned the same re-evaluation at the same second: the second one's
+    Optuna create_study raised DuplicatedStudyError, and its whole task entry stopped with rc 1."""
+    from acpstudy.study import service
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    spec = quick_spec()
+    first, _ = create_study("ip-ap", spec, storage_url=url, build_expert=False)
+    monkeypatch.setattr(service, "_study_names", lambda storage: set())  # its check ran before that
+    again, created = create_study("ip-ap", spec, storage_url=url, build_expert=False)
+    assert not created and again._study_id == first._study_id
+    assert len(optuna.get_all_study_names(url)) == 1 and len(again.trials) == 1  # the default trial, once
+    with pytest.raises(ConfigError, match="exists with other settings"):  # compared as any existing one
+        create_study("ip-ap", replace(spec, budget=spec.budget + 1), storage_url=url, build_expert=False)
+
+
 def test_another_task_method_or_direction_is_refused(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
     url = f"sqlite:///{tmp_path / 's.db'}"
     create_study("s", quick_spec(), storage_url=url, cache_dir=cache_dir)
