@@ -177,10 +177,11 @@ for task in $TASKS; do
     echo "== $task: re-evaluating the best trials of ACP and AP on fresh seeds ($(date -u +%FT%TZ))"
     scratch=$(mktemp -d)  # the export's tables of this one task; the committed ones come from the wrap-up
     # Two queues on one storage may both reach this: the one that plans a re-evaluation study the
-    # other just created resumes it, each starts first one no other process is running
-    # (acpstudy/reports/reeval.py), and a worker waits while a study's one trial runs elsewhere
-    # (acpstudy.study.worker), so none gets a second trial. (2026-12-22: the second queue's
-    # creation of the same study failed, DuplicatedStudyError, and ended its task entry.)
+    # other just created resumes it, and each claims a study before its worker starts and starts
+    # first one nobody claimed or runs (acpstudy/reports/reeval.py), so the two share the step and
+    # no study gets a second trial. (2026-12-22: the second queue's creation of the same study
+    # failed, DuplicatedStudyError, and ended its task entry; without claims the second queue's
+    # workers waited on the first's, and two asking at once gave a study two trials.)
     "$BIN/acpstudy" export --storage "$STORAGE" --task "$task" --reeval-method acp --reeval-method ap \
       --workers "$WORKERS" --no-dashboard --out "$scratch" > /dev/null
     rm -rf "$scratch"

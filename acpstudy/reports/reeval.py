@@ -3,13 +3,14 @@
 A re-evaluation is a study of its own, ``<study>.reeval-t<trial>`` (:func:`.collect.reeval_name`),
 whose one trial has every parameter fixed to the best trial's values (:func:`.collect.reeval_spec`).
 Several processes may re-evaluate one storage at once (``benchmarks/table1.sh`` on both cores): each
-starts first the pending studies no other process is running, so that two of them work on two
-studies instead of one waiting on the other's trial.
+claims a study before it starts its worker and starts first the studies nobody claimed or runs, so
+that two of them work on two studies instead of one waiting on the other's trial.
 """
 
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import time
 from collections.abc import Iterable
@@ -25,26 +26,54 @@ from ..storage.queries import best_trial, trial_counts
 from ..study.names import EXPERT_ATTR, SPEC_ATTR
 from .collect import REEVAL_SEEDS, reeval_name, reeval_spec
 
-__all__ = ["next_pending", "plan_reevaluations", "reevaluate"]
+__all__ = ["claim", "next_pending", "plan_reevaluations", "reevaluate"]
 
 
-def next_pending(storage_url: str | None, queue: list[str]) -> tuple[int, bool]:
-    """(index in ``queue`` of the study to start next, whether it still lacks a finished trial).
+CLAIM_ATTR = "acpstudy.reeval_claim"  #: {"by": host:pid, "at": unix time}: a process launched its worker
+CLAIM_SECONDS = 120.0  #: a claim this old whose worker never asked for the trial is void (it died)
 
-    The first study with no RUNNING trial (another process is running it), else the first one: its
-    worker then waits on that trial, or retries it if its process died (heartbeats), as before.
+
+def next_pending(storage_url: str | None, queue: list[str], now: float | None = None) -> tuple[int, str]:
+    """(index in ``queue``, what to do with it): ``"start"`` its worker, ``"done"`` (finished
+    elsewhere since it was planned: drop it), or ``"wait"`` (index -1: nothing to start yet).
+
+    First a study nobody runs; then one whose trial another process runs (its worker waits on
+    that trial, or retries it if that process died: heartbeats); never one another process has
+    claimed whose worker has not asked for the trial yet (a worker takes seconds to start): two
+    workers asking at once would both get one, and the study two trials of the same seeds.
     """
+    now = time.time() if now is None else now
     storage = open_storage(storage_url, heartbeat=False, create=False, write=False)
-    first_busy: tuple[int, bool] | None = None
+    busy = None
     for i, name in enumerate(queue):
-        counts = trial_counts(optuna.load_study(study_name=name, storage=storage))
+        study = optuna.load_study(study_name=name, storage=storage)
+        counts = trial_counts(study)
         if counts[TrialState.COMPLETE] or counts[TrialState.PRUNED]:
-            return i, False  # finished elsewhere meanwhile: nothing to start
-        if not counts[TrialState.RUNNING]:
-            return i, True
-        if first_busy is None:
-            first_busy = (i, True)
-    return first_busy or (0, True)
+            return i, "done"
+        if counts[TrialState.RUNNING]:
+            busy = i if busy is None else busy
+            continue
+        claim = study.user_attrs.get(CLAIM_ATTR)
+        if not isinstance(claim, dict) or now - float(claim.get("at", 0)) > CLAIM_SECONDS:
+            return i, "start"
+    return (busy, "start") if busy is not None else (-1, "wait")
+
+
+def claim(storage_url: str | None, name: str, settle: float = 1.0) -> bool:
+    """Mark ``name`` as started by this process (:func:`next_pending` of others then skips it);
+    False if another process claimed it at the same moment.
+
+    Two queues plan the same studies in lockstep, so both may find a study unclaimed in the same
+    second: each writes its claim, waits ``settle`` seconds and reads it back, and only the one
+    whose claim is still there (the last writer) starts it.
+    """
+    storage = open_storage(storage_url, heartbeat=False, create=False)
+    study = optuna.load_study(study_name=name, storage=storage)
+    me = f"{socket.gethostname()}:{os.getpid()}"
+    study.set_user_attr(CLAIM_ATTR, {"by": me, "at": time.time()})
+    time.sleep(settle)
+    kept = study.user_attrs.get(CLAIM_ATTR)
+    return isinstance(kept, dict) and kept.get("by") == me
 
 
 def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SEEDS,
@@ -124,16 +153,21 @@ def reevaluate(storage_url: str | None, *, seeds: Iterable[int] = REEVAL_SEEDS, 
     try:
         while queue or running:
             while queue and len(running) < workers:
-                index, needed = next_pending(storage_url, queue)
-                name = queue.pop(index)
-                if not needed:
+                index, action = next_pending(storage_url, queue)
+                if action == "wait":  # every one left was just started elsewhere
+                    break
+                name = queue[index]
+                if action == "start" and not claim(storage_url, name):
+                    continue  # claimed by another process in the same second: next_pending skips it now
+                queue.pop(index)
+                if action == "done":
                     if bar is not None:
                         bar.update(1)
                     continue
                 cmd = worker_command(name, storage_url, n_trials=1, cache_dir=cache_dir, artifacts=None, worker_index=0,
                                      options=StorageOptions())
                 running.append((name, subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)))
-            time.sleep(0.5)
+            time.sleep(0.5 if running else 5.0)
             for name, proc in [r for r in running if r[1].poll() is not None]:
                 running.remove((name, proc))
                 if proc.returncode != 0:

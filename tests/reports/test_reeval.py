@@ -6,21 +6,58 @@ from pathlib import Path
 
 import optuna
 
-from acpstudy.reports.reeval import next_pending
+from acpstudy.reports.reeval import CLAIM_SECONDS, claim, next_pending
 
 
-def test_a_process_starts_first_the_re_evaluation_no_other_process_is_running(tmp_path: Path) -> None:
-    """Both queues planned the same pending studies in the same order; without this the second one
-    waited on the first one's trial, study after study, and the two cores re-evaluated as one."""
+def test_a_process_starts_first_the_re_evaluation_no_other_process_started(tmp_path: Path) -> None:
+    """Both queues planned the same pending studies in the same order. Without this the second one
+    waited on the first one's trial, study after study, and the two cores re-evaluated as one; and
+    where both workers asked at once (a worker takes seconds to start), a study got two trials."""
     url = f"sqlite:///{tmp_path / 's.db'}"
     running = optuna.create_study(study_name="t-acp.reeval-t4", storage=url)
     running.ask()  # another process's worker holds its one trial (RUNNING)
     optuna.create_study(study_name="t-ap.reeval-t0", storage=url)
     done = optuna.create_study(study_name="t-acp-search.reeval-t2", storage=url)
     done.tell(done.ask(), 1.0)
+    optuna.create_study(study_name="t-ap-search.reeval-t1", storage=url)
 
-    assert next_pending(url, ["t-acp.reeval-t4", "t-ap.reeval-t0"]) == (1, True)  # the idle one first
-    # only busy ones left: the first, whose worker waits on (or retries) the running trial
-    assert next_pending(url, ["t-acp.reeval-t4"]) == (0, True)
+    assert next_pending(url, ["t-acp.reeval-t4", "t-ap.reeval-t0"]) == (1, "start")  # the idle one first
+    # only running ones left: the first, whose worker waits on (or retries) the running trial
+    assert next_pending(url, ["t-acp.reeval-t4"]) == (0, "start")
     # finished elsewhere since it was planned: taken off the queue, nothing started
-    assert next_pending(url, ["t-acp.reeval-t4", "t-acp-search.reeval-t2"]) == (1, False)
+    assert next_pending(url, ["t-acp.reeval-t4", "t-acp-search.reeval-t2"]) == (1, "done")
+    # claimed by another process whose worker has not asked yet: not started twice
+    assert claim(url, "t-ap-search.reeval-t1", settle=0.0)
+    assert next_pending(url, ["t-ap-search.reeval-t1", "t-ap.reeval-t0"]) == (1, "start")
+    assert next_pending(url, ["t-ap-search.reeval-t1"]) == (-1, "wait")
+    assert next_pending(url, ["t-ap-search.reeval-t1", "t-acp.reeval-t4"]) == (1, "start")
+    # a claim whose worker never asked (its process died) runs out
+    later = optuna.load_study(study_name="t-ap-search.reeval-t1", storage=url).user_attrs[
+        "acpstudy.reeval_claim"]["at"] + CLAIM_SECONDS + 1
+    assert next_pending(url, ["t-ap-search.reeval-t1"], now=later) == (0, "start")
+
+
+def test_of_two_processes_claiming_a_study_in_the_same_second_one_starts_it(tmp_path: Path) -> None:
+    """Both read it unclaimed and both claim it: each reads its claim back after the other wrote,
+    and only the last writer keeps it (before, the other's worker waited on it for two minutes)."""
+    import threading
+    from unittest import mock
+
+    from acpstudy.reports import reeval
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    optuna.create_study(study_name="t-acp.reeval-t0", storage=url)
+    started: dict[str, bool] = {}
+
+    def process() -> None:  # a process of its own: its host name is the thread's name
+        started[threading.current_thread().name] = claim(url, "t-acp.reeval-t0", settle=0.5)
+
+    with mock.patch.object(reeval.socket, "gethostname", side_effect=lambda: threading.current_thread().name):
+        threads = [threading.Thread(target=process, name=name) for name in ("a", "b")]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    assert sorted(started.values()) == [False, True]  # exactly one starts it
+    kept = optuna.load_study(study_name="t-acp.reeval-t0", storage=url).user_attrs["acpstudy.reeval_claim"]
+    assert started[kept["by"].split(":")[0]] is True
