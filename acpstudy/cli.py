@@ -144,6 +144,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
         tasks=args.tasks,
         reeval_methods=args.reeval_methods,
         paper_tasks=args.paper_tasks,
+        checkpoints=args.checkpoints,
     )
     print(to_markdown(report.table), end="")
     for problem in report.problems:
@@ -203,6 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "report their stored re-evaluations, or their search trials if they have none")
     exp.add_argument("--workers", type=positive_int, default=1, help="re-evaluations run at once (default: 1)")
     exp.add_argument("--cache-dir", type=Path, help="expert cache (default: $ACPSTUDY_CACHE or ~/.cache/acpstudy)")
+    exp.add_argument("--checkpoints", metavar="DIR",
+                     help="the re-evaluation workers' mid-seed checkpoints, so that a stopped seed resumes where it "
+                     "was (default: checkpoints/ in the artifact folder each study recorded)")
     exp.add_argument("--paper-tasks", action="store_true",
                      help="a Table I row for each of the paper's 15 tasks, in its order, even without studies")
     exp.add_argument("--no-dashboard", action="store_true", help="do not write the note and figures into the studies")

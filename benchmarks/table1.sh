@@ -181,9 +181,11 @@ for task in $TASKS; do
     # first one nobody claimed or runs (acpstudy/reports/reeval.py), so the two share the step and
     # no study gets a second trial. (2026-12-22: the second queue's creation of the same study
     # failed, DuplicatedStudyError, and ended its task entry; without claims the second queue's
-    # workers waited on the first's, and two asking at once gave a study two trials.)
+    # workers waited on the first's, and two asking at once gave a study two trials.) Their seeds
+    # checkpoint into CHECKPOINTS like the studies' (before 2026-12-23: into the artifact folder the
+    # study recorded, another machine's path, so that a stopped seed restarted from its first step).
     "$BIN/acpstudy" export --storage "$STORAGE" --task "$task" --reeval-method acp --reeval-method ap \
-      --workers "$WORKERS" --no-dashboard --out "$scratch" > /dev/null
+      --workers "$WORKERS" --checkpoints "$CHECKPOINTS" --no-dashboard --out "$scratch" > /dev/null
     rm -rf "$scratch"
     checkpoint
   fi

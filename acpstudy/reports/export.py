@@ -68,8 +68,10 @@ def export(
     tasks: Iterable[str] | None = None,
     reeval_methods: Iterable[str] | None = None,
     paper_tasks: bool = False,
+    checkpoints: str | None = None,
 ) -> ExportReport:
-    """``paper_tasks``: Table I gets a row for each of the paper's 15 tasks, in its order, studies or not."""
+    """``paper_tasks``: Table I gets a row for each of the paper's 15 tasks, in its order, studies or not.
+    ``checkpoints``: the re-evaluation workers' mid-seed checkpoints (see :func:`reevaluate`)."""
     formats = tuple(formats)
     unknown = [f for f in formats if f not in FORMATS]
     if unknown:
@@ -79,7 +81,7 @@ def export(
     problems: list[str] = []
     if reeval:
         problems += reevaluate(storage_url, seeds=reeval_seeds, workers=workers, cache_dir=cache_dir,
-                               progress=progress, tasks=tasks, methods=reeval_methods)
+                               progress=progress, tasks=tasks, methods=reeval_methods, checkpoints=checkpoints)
     collection = collect(storage_url, tasks=tasks)
     if not collection.studies:
         raise DataError(collection.problems[0] if collection.problems else "no acpstudy studies to export")

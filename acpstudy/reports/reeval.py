@@ -128,9 +128,14 @@ def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SE
 
 def reevaluate(storage_url: str | None, *, seeds: Iterable[int] = REEVAL_SEEDS, workers: int = 1,
                cache_dir: Path | None = None, progress: bool = True,
-               tasks: Iterable[str] | None = None, methods: Iterable[str] | None = None) -> list[str]:
+               tasks: Iterable[str] | None = None, methods: Iterable[str] | None = None,
+               checkpoints: str | None = None) -> list[str]:
     """Re-run every tuning study's best trial on fresh seeds, ``workers`` studies at a time
     (of ``tasks`` and ``methods`` only, if given).
+
+    ``checkpoints``: the workers' mid-seed checkpoint folder (default: ``checkpoints/`` in the
+    artifact folder the study recorded, which may be another machine's path, so that a stopped
+    seed there restarts from its first step on this one).
 
     Each pending re-evaluation runs as one ``acpstudy worker`` process (torch on one thread).
     Returns the problems (worker failures) as lines.
@@ -165,7 +170,7 @@ def reevaluate(storage_url: str | None, *, seeds: Iterable[int] = REEVAL_SEEDS, 
                         bar.update(1)
                     continue
                 cmd = worker_command(name, storage_url, n_trials=1, cache_dir=cache_dir, artifacts=None, worker_index=0,
-                                     options=StorageOptions())
+                                     options=StorageOptions(), checkpoints=checkpoints)
                 running.append((name, subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)))
             time.sleep(0.5 if running else 5.0)
             for name, proc in [r for r in running if r[1].poll() is not None]:

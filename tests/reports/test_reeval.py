@@ -61,3 +61,43 @@ def test_of_two_processes_claiming_a_study_in_the_same_second_one_starts_it(tmp_
     assert sorted(started.values()) == [False, True]  # exactly one starts it
     kept = optuna.load_study(study_name="t-acp.reeval-t0", storage=url).user_attrs["acpstudy.reeval_claim"]
     assert started[kept["by"].split(":")[0]] is True
+
+
+def test_the_re_evaluation_workers_checkpoint_where_they_are_told(tmp_path: Path) -> None:
+    """``export --checkpoints DIR`` reaches each worker's command line; without it the worker
+    checkpoints into the artifact folder the study recorded, which on a storage made on another
+    machine is that machine's path (Reacher's AP seed 1002 restarted from step 0 there)."""
+    from unittest import mock
+
+    from acpstudy.objectives import search_space
+    from acpstudy.reports import reeval
+    from acpstudy.study import StudySpec, create_study
+    from acpstudy.tasks import get_task
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    task = get_task("InvertedPendulum-v5")
+    space = search_space("ap", task, fixed={}, grid={"ppo.learning_rate": [3e-4, 1e-3]}, groups=())
+    spec = StudySpec(task=task.env_id, method="ap", space=space, seeds=(0,), budget=8192, sampler="grid")
+    study, _ = create_study("ip-ap", spec, storage_url=url, artifacts=str(tmp_path / "elsewhere"), build_expert=False)
+    trial = study.ask()
+    trial.suggest_categorical("ppo.learning_rate", [3e-4, 1e-3])
+    trial.set_user_attr("params", {"ppo.learning_rate": 3e-4})
+    study.tell(trial, 5000.0)
+    commands: list[list[str]] = []
+
+    def worker(cmd: list[str], **_: object) -> mock.Mock:
+        commands.append(cmd)
+        finished = optuna.load_study(study_name=cmd[cmd.index("--study") + 1], storage=url)
+        finished.tell(finished.ask(), 4000.0)  # the worker's trial, done
+        return mock.Mock(poll=mock.Mock(return_value=0), returncode=0)
+
+    with mock.patch.object(reeval.subprocess, "Popen", side_effect=worker), \
+            mock.patch.object(reeval, "claim", return_value=True):
+        assert reeval.reevaluate(url, seeds=(1000,), progress=False, checkpoints=str(tmp_path / "ck")) == []
+        (cmd,) = commands
+        assert cmd[cmd.index("--study") + 1] == "ip-ap.reeval-t0"
+        assert cmd[cmd.index("--checkpoints") + 1] == str(tmp_path / "ck")
+        optuna.delete_study(study_name="ip-ap.reeval-t0", storage=url)
+        commands.clear()
+        assert reeval.reevaluate(url, seeds=(1000,), progress=False) == []
+        assert "--checkpoints" not in commands[0]  # the worker's default: the study's artifact folder
