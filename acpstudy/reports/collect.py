@@ -164,6 +164,29 @@ def reeval_name(study: str, trial: int) -> str:
     return f"{study}.reeval-t{trial}"
 
 
+def reported_studies(summaries: Iterable[Any], problems: list[str], *, tasks: Iterable[str] | None = None,
+                     storage: str = "the storage") -> dict[str, StudyInfo]:
+    """The studies the tables report (of ``tasks`` only, if given), by name: acpstudy's, not
+    superseded, readable, and at their task's one G_tar; the others are named in ``problems``."""
+    specs: dict[str, StudyInfo] = {}
+    for s in summaries:
+        raw = s.user_attrs.get(SPEC_ATTR)
+        if raw is None or superseded(s, problems):
+            continue  # a study of someone else's (not ours to report), or one superseded
+        try:
+            specs[s.study_name] = StudyInfo.read(raw, s.user_attrs.get("acpstudy.task"))
+        except (ConfigError, KeyError, TypeError, ValueError) as exc:
+            problems.append(f"study {s.study_name}: unreadable {SPEC_ATTR} attribute ({exc}); skipped")
+    if tasks is not None:
+        wanted = set(tasks)
+        present = sorted({spec.task for spec in specs.values()})
+        specs = {name: spec for name, spec in specs.items() if spec.task in wanted}
+        if not specs:
+            problems.append(f"no studies of {', '.join(sorted(wanted))} in {storage} "
+                            f"(its tasks: {', '.join(present) or 'none'})")
+    return one_target_per_task(specs, problems)
+
+
 def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Collection:
     """Every usable result in the storage (of ``tasks`` only, if given); problems are recorded,
     never raised."""
@@ -173,23 +196,7 @@ def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Coll
     if not summaries:
         out.problems.append(f"no studies in {out.storage}")
         return out
-    specs: dict[str, StudyInfo] = {}
-    for s in summaries:
-        raw = s.user_attrs.get(SPEC_ATTR)
-        if raw is None or superseded(s, out.problems):
-            continue  # a study of someone else's (not ours to report), or one superseded
-        try:
-            specs[s.study_name] = StudyInfo.read(raw, s.user_attrs.get("acpstudy.task"))
-        except (ConfigError, KeyError, TypeError, ValueError) as exc:
-            out.problems.append(f"study {s.study_name}: unreadable {SPEC_ATTR} attribute ({exc}); skipped")
-    if tasks is not None:
-        wanted = set(tasks)
-        present = sorted({spec.task for spec in specs.values()})
-        specs = {name: spec for name, spec in specs.items() if spec.task in wanted}
-        if not specs:
-            out.problems.append(f"no studies of {', '.join(sorted(wanted))} in {out.storage} "
-                                f"(its tasks: {', '.join(present) or 'none'})")
-    specs = one_target_per_task(specs, out.problems)
+    specs = reported_studies(summaries, out.problems, tasks=tasks, storage=out.storage)
     out.studies = specs
     if not specs:
         out.problems.append(f"no acpstudy studies in {out.storage}")

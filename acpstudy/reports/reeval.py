@@ -24,7 +24,7 @@ from ..methods import METHODS
 from ..storage import StorageOptions, open_storage
 from ..storage.queries import best_trial, trial_counts
 from ..study.names import EXPERT_ATTR, SPEC_ATTR
-from .collect import REEVAL_SEEDS, reeval_name, reeval_spec
+from .collect import REEVAL_SEEDS, reeval_name, reeval_spec, reported_studies
 
 __all__ = ["claim", "next_pending", "plan_reevaluations", "reevaluate"]
 
@@ -90,12 +90,16 @@ def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SE
 
     storage = open_storage(storage_url, heartbeat=False, create=False)
     names = {s.study_name: s for s in storage.get_all_studies()}
+    # only what the tables report: not a superseded study, nor one at a G_tar its task has since
+    # left (2026-12-23: Pusher's study at its old target -28.6 was planned, and its worker failed
+    # for an expert no longer shipped)
+    reported = reported_studies(names.values(), [])
     seeds = tuple(seeds)
     wanted_methods, wanted_tasks = set(methods), None if tasks is None else set(tasks)
     pending = []
     for name, summary in sorted(names.items()):
         raw = summary.user_attrs.get(SPEC_ATTR)
-        if raw is None:
+        if raw is None or name not in reported:
             continue
         try:
             spec = StudySpec.from_dict(raw)

@@ -63,26 +63,34 @@ def test_of_two_processes_claiming_a_study_in_the_same_second_one_starts_it(tmp_
     assert started[kept["by"].split(":")[0]] is True
 
 
+def _searched(url: str, name: str, tmp_path: Path, **spec: object) -> optuna.Study:
+    """A tuning study of AP on InvertedPendulum with one finished trial (no pipeline run)."""
+    from acpstudy.objectives import search_space
+    from acpstudy.study import StudySpec, create_study
+    from acpstudy.tasks import get_task
+
+    task = get_task("InvertedPendulum-v5")
+    space = search_space("ap", task, fixed={}, grid={"ppo.learning_rate": [3e-4, 1e-3]}, groups=())
+    study, _ = create_study(name, StudySpec(task=task.env_id, method="ap", space=space, seeds=(0,), budget=8192,
+                                            sampler="grid", **spec),  # type: ignore[arg-type]
+                            storage_url=url, artifacts=str(tmp_path / "elsewhere"), build_expert=False)
+    trial = study.ask()
+    trial.suggest_categorical("ppo.learning_rate", [3e-4, 1e-3])
+    trial.set_user_attr("params", {"ppo.learning_rate": 3e-4})
+    study.tell(trial, 5000.0)
+    return study
+
+
 def test_the_re_evaluation_workers_checkpoint_where_they_are_told(tmp_path: Path) -> None:
     """``export --checkpoints DIR`` reaches each worker's command line; without it the worker
     checkpoints into the artifact folder the study recorded, which on a storage made on another
     machine is that machine's path (Reacher's AP seed 1002 restarted from step 0 there)."""
     from unittest import mock
 
-    from acpstudy.objectives import search_space
     from acpstudy.reports import reeval
-    from acpstudy.study import StudySpec, create_study
-    from acpstudy.tasks import get_task
 
     url = f"sqlite:///{tmp_path / 's.db'}"
-    task = get_task("InvertedPendulum-v5")
-    space = search_space("ap", task, fixed={}, grid={"ppo.learning_rate": [3e-4, 1e-3]}, groups=())
-    spec = StudySpec(task=task.env_id, method="ap", space=space, seeds=(0,), budget=8192, sampler="grid")
-    study, _ = create_study("ip-ap", spec, storage_url=url, artifacts=str(tmp_path / "elsewhere"), build_expert=False)
-    trial = study.ask()
-    trial.suggest_categorical("ppo.learning_rate", [3e-4, 1e-3])
-    trial.set_user_attr("params", {"ppo.learning_rate": 3e-4})
-    study.tell(trial, 5000.0)
+    _searched(url, "ip-ap", tmp_path)
     commands: list[list[str]] = []
 
     def worker(cmd: list[str], **_: object) -> mock.Mock:
@@ -101,3 +109,18 @@ def test_the_re_evaluation_workers_checkpoint_where_they_are_told(tmp_path: Path
         commands.clear()
         assert reeval.reevaluate(url, seeds=(1000,), progress=False) == []
         assert "--checkpoints" not in commands[0]  # the worker's default: the study's artifact folder
+
+
+def test_only_studies_the_tables_report_are_re_evaluated(tmp_path: Path) -> None:
+    """A study at a G_tar its task has since left, or one marked superseded, is left out of the
+    tables; re-evaluating it spent a worker on nothing (Pusher's study at its old target -28.6
+    was planned, and its worker failed for an expert no longer shipped)."""
+    from acpstudy.reports.reeval import plan_reevaluations
+    from acpstudy.study.names import SUPERSEDED_ATTR
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    _searched(url, "ip-ap", tmp_path)
+    _searched(url, "ip-ap-old-target", tmp_path, target=500.0)
+    _searched(url, "ip-ap-superseded", tmp_path).set_user_attr(SUPERSEDED_ATTR, "a bug in its evaluation")
+    assert plan_reevaluations(url, (1000,)) == ["ip-ap.reeval-t0"]
+    assert "ip-ap-old-target.reeval-t0" not in optuna.get_all_study_names(url)
