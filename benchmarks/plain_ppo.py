@@ -1,0 +1,153 @@
+"""PPO from scratch with nothing of acpstudy in the loop: Stable-Baselines3 and the zoo's YAML only.
+
+A check of NP (issue 15, item 4): where our NP stays far below the zoo's benchmark score that
+defines G_tar (Hopper-v5: every seed ends near 1,000, the return of standing still, against the
+zoo's 2,410 on v3), is it our pipeline or the task? This runs the zoo's hyperparameters for a
+task exactly as rl_zoo3 would (``hyperparams/ppo.yml`` of the installed rl_zoo3, its
+``normalize: true`` as ``VecNormalize`` of observations and rewards, ``n_envs`` environments,
+``policy_kwargs`` evaluated with ``torch.nn``), and evaluates the deterministic policy on
+``--episodes`` episodes every ``--every`` steps with the training normalisation frozen, as
+rl_zoo3's evaluation does. It writes the curve and where it came from (versions, git revision,
+seed, the hyperparameters) as JSON; nothing here imports acpstudy but its provenance record.
+
+    .venv/bin/python benchmarks/plain_ppo.py --env Hopper-v5 --zoo-key Hopper-v4 --steps 400000 \\
+        --every 20000 --episodes 10 --seed 0 --out benchmarks/results/hopper_diagnosis/plain-ppo-seed0.json
+
+``--figure PNG --ours STORAGE:STUDY`` (no training) draws that curve over every seed of an
+acpstudy NP study's stored curves, e.g. ``--ours sqlite:///benchmarks/results/reproduction/studies.db:Hopper-v5-np``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+import yaml
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
+
+from acpstudy.provenance import collect_provenance
+
+
+def zoo_hyperparams(key: str) -> dict[str, Any]:
+    import rl_zoo3
+
+    path = Path(rl_zoo3.__file__).parent / "hyperparams" / "ppo.yml"
+    entry = dict(yaml.safe_load(path.read_text())[key])
+    if "policy_kwargs" in entry:
+        entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"nn": torch.nn, "dict": dict})  # the zoo's own format
+    return entry
+
+
+def evaluate(model: PPO, train_env: VecNormalize, env_id: str, episodes: int, seed: int) -> float:
+    env = gym.make(env_id)
+    returns = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        done, total = False, 0.0
+        while not done:
+            norm = train_env.normalize_obs(obs[None].astype(np.float32))
+            action, _ = model.predict(norm, deterministic=True)
+            obs, reward, terminated, truncated, _ = env.step(action[0])
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+    return float(np.mean(returns))
+
+
+class Curve(BaseCallback):
+    def __init__(self, every: int, run: Any) -> None:
+        super().__init__()
+        self.every, self.run, self.next = every, run, every
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.next:
+            self.next += self.every
+            self.run(self.num_timesteps)
+        return True
+
+
+def figure(out: Path, record: dict[str, Any], ours: str, png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import optuna
+
+    url, study_name = ours.rsplit(":", 1)
+    trial = optuna.load_study(study_name=study_name, storage=url).best_trial
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for curve in trial.user_attrs["curves"]:
+        ax.plot([s / 1000 for s in curve["steps"]], curve["mean"], lw=0.8, alpha=0.7,
+                label=f"acpstudy NP ({study_name}), seed {curve['seed']}")
+    points = record["curve"]
+    ax.plot([p["steps"] / 1000 for p in points], [p["return"] for p in points], "k.-", lw=1.5,
+            label=f"Stable-Baselines3 alone, zoo {record['zoo_key']}, seed {record['seed']}")
+    ax.set_xlim(0, max(p["steps"] for p in points) / 1000 * 1.05)
+    ax.set_xlabel("environment steps (thousands)")
+    ax.set_ylabel("mean return (deterministic)")
+    ax.set_title(f"{record['env']}: PPO from scratch, ours and SB3's ({out.name})", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env")
+    p.add_argument("--zoo-key", help="the entry of rl_zoo3's ppo.yml, e.g. Hopper-v4")
+    p.add_argument("--steps", type=int)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--every", type=int, default=10000)
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--figure", type=Path, help="draw --out's curve over --ours (no training)")
+    p.add_argument("--ours", help="STORAGE_URL:STUDY of the acpstudy NP study to compare with")
+    args = p.parse_args()
+    if args.figure:
+        if not args.ours or not args.out.exists():
+            p.error("--figure needs --ours and an existing --out")
+        figure(args.out, json.loads(args.out.read_text()), args.ours, args.figure)
+        return
+    if not (args.env and args.zoo_key and args.steps):
+        p.error("training needs --env, --zoo-key and --steps")
+    torch.set_num_threads(1)
+    hp = zoo_hyperparams(args.zoo_key)
+    record: dict[str, Any] = {"env": args.env, "zoo_key": args.zoo_key, "seed": args.seed, "steps": args.steps,
+                              "every": args.every, "episodes": args.episodes,
+                              "hyperparams": {k: str(v) for k, v in hp.items()},
+                              "provenance": collect_provenance().to_dict(), "curve": []}
+    normalize = hp.pop("normalize", False)
+    n_envs = int(hp.pop("n_envs", 1))
+    for key in ("n_timesteps", "policy"):
+        hp.pop(key, None)
+    venv = make_vec_env(args.env, n_envs=n_envs, seed=args.seed)
+    if normalize:
+        venv = VecNormalize(venv, gamma=float(hp.get("gamma", 0.99)))
+    model = PPO("MlpPolicy", venv, seed=args.seed, verbose=0, device="cpu", **hp)
+    start = time.time()
+
+    def run(steps: int) -> None:
+        mean = evaluate(model, venv, args.env, args.episodes, seed=10_000 + args.seed * 1000)
+        record["curve"].append({"steps": steps, "return": mean, "wall_seconds": round(time.time() - start, 1)})
+        print(f"{args.env} seed {args.seed}: {steps:,} steps, return {mean:.1f}", flush=True)
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(record, indent=1) + "\n")
+        os.replace(tmp, args.out)
+
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    model.learn(args.steps, callback=Curve(args.every, run))
+
+
+if __name__ == "__main__":
+    main()
