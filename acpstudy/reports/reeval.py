@@ -91,8 +91,9 @@ def plan_reevaluations(storage_url: str | None, seeds: Iterable[int] = REEVAL_SE
     storage = open_storage(storage_url, heartbeat=False, create=False)
     names = {s.study_name: s for s in storage.get_all_studies()}
     # only what the tables report: not a superseded study, nor one at a G_tar its task has since
-    # left (2026-12-23: Pusher's study at its old target -28.6 was planned, and its worker failed
-    # for an expert no longer shipped)
+    # left (2026-12-23: Pusher's superseded *-nofloor studies were re-run for nothing, today's task
+    # defaults making them the default pass again, and its study at the old target -28.6 was
+    # planned, its worker failing for an expert no longer shipped)
     reported = reported_studies(names.values(), [])
     seeds = tuple(seeds)
     wanted_methods, wanted_tasks = set(methods), None if tasks is None else set(tasks)
