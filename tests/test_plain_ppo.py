@@ -1,0 +1,73 @@
+"""``benchmarks/plain_ppo.py``: PPO from the zoo's YAML in Stable-Baselines3 alone (the check that
+our NP is SB3's), on real CartPole runs of a few hundred steps."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).parents[1] / "benchmarks"
+
+
+def _script():  # benchmarks/ is not a package
+    spec = importlib.util.spec_from_file_location("plain_ppo", BENCHMARKS / "plain_ppo.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _run(monkeypatch: pytest.MonkeyPatch, out: Path, *extra: str) -> dict:
+    argv = ["plain_ppo.py", "--env", "CartPole-v1", "--zoo-key", "CartPole-v1", "--steps", "512",
+            "--every", "256", "--episodes", "2", "--out", str(out), *extra]
+    monkeypatch.setattr(sys, "argv", argv)
+    _script().main()
+    return json.loads(out.read_text())
+
+
+def test_environment_arguments_reach_the_evaluations_and_the_record(tmp_path: Path, monkeypatch) -> None:
+    """Sutton and Barto's CartPole reward (0 a step, -1 at the fall) against Gymnasium's (1 a step):
+    the same runs, returns of opposite sign, so the evaluation environment got the arguments."""
+    default = _run(monkeypatch, tmp_path / "default.json")
+    sutton = _run(monkeypatch, tmp_path / "sutton.json", "--env-kwargs", '{"sutton_barto_reward": true}')
+    assert [p["steps"] for p in sutton["curve"]] == [256, 512]
+    assert all(p["return"] >= 1 for p in default["curve"])
+    assert all(p["return"] <= 0 for p in sutton["curve"])
+    assert sutton["env_kwargs"] == {"sutton_barto_reward": True} and default["env_kwargs"] == {}
+    assert sutton["hyperparams"]["learning_rate"] == "lin_0.001"  # the YAML's text, as recorded
+
+
+def test_the_zoo_recipe_is_read_as_rl_zoo3_reads_it() -> None:
+    """``lin_X`` is a schedule from X down to 0, not a string handed to PPO; ``normalize`` may be the
+    text of VecNormalize's arguments, whose gamma is the algorithm's."""
+    plain = _script()
+    hp, norm, n_envs = plain.split_recipe(plain.zoo_hyperparams("CartPole-v1"))
+    assert n_envs == 8 and norm is None and "n_timesteps" not in hp and "policy" not in hp
+    assert hp["learning_rate"](1.0) == pytest.approx(1e-3) and hp["learning_rate"](0.5) == pytest.approx(5e-4)
+    assert hp["clip_range"](0.25) == pytest.approx(0.05)
+    hp, norm, _ = plain.split_recipe({"normalize": "dict(norm_obs=True, norm_reward=False)", "gamma": 0.9})
+    assert norm == {"norm_obs": True, "norm_reward": False, "gamma": 0.9}
+    _, norm, _ = plain.split_recipe({"normalize": True})
+    assert norm == {"gamma": 0.99}
+
+
+@pytest.mark.parametrize("bad, message", [("[1]", "must be a JSON object"), ("{x", "is not JSON")])
+def test_bad_environment_arguments_stop_before_anything_is_written(tmp_path: Path, monkeypatch, capsys,
+                                                                   bad: str, message: str) -> None:
+    out = tmp_path / "run.json"
+    with pytest.raises(SystemExit) as stop:
+        _run(monkeypatch, out, "--env-kwargs", bad)
+    assert stop.value.code == 2 and message in capsys.readouterr().err and not out.exists()
+
+
+def test_a_zoo_entry_with_wrappers_is_refused(tmp_path: Path, monkeypatch) -> None:
+    """Atari's entry wraps the environment and stacks frames: running it bare would be another recipe."""
+    monkeypatch.setattr(sys, "argv", ["plain_ppo.py", "--env", "PongNoFrameskip-v4", "--zoo-key", "atari",
+                                      "--steps", "10", "--out", str(tmp_path / "run.json")])
+    with pytest.raises(SystemExit, match="uses env_wrapper, frame_stack"):
+        _script().main()
+    assert not (tmp_path / "run.json").exists()
