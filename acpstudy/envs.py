@@ -4,12 +4,17 @@ Goal-conditioned tasks (the Fetch family) have dict observations. The expert (TQ
 sees the dict; everything PPO touches — demonstrations, BC, rollouts, fine-tuning, evaluation —
 sees it flattened by ``gymnasium.wrappers.FlattenObservation`` (keys in sorted order:
 achieved_goal, desired_goal, observation), so that every policy here is an ``MlpPolicy``.
+
+A task of the user's own is named as ``gymnasium.make`` names one: ``module:EnvId``, the module
+registering ``EnvId`` when imported (``gymnasium.register``, with its own keyword arguments and time
+limit); every process that makes the task (study workers too) imports it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import importlib
 import io
 import warnings
 from collections.abc import Callable
@@ -21,7 +26,10 @@ from gymnasium.wrappers import FlattenObservation
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-__all__ = ["action_space_of", "gym_registry", "has_dict_observations", "make_env", "make_vec_env", "register_robotics"]
+from .errors import TaskError
+
+__all__ = ["action_space_of", "gym_registry", "gym_spec", "has_dict_observations", "make_env", "make_vec_env",
+           "register_robotics"]
 
 
 @functools.cache
@@ -44,6 +52,18 @@ def gym_registry() -> dict[str, Any]:
     """Gymnasium's registry, Gymnasium-Robotics included."""
     register_robotics()
     return dict(gym.registry)
+
+
+def gym_spec(env_id: str) -> Any:
+    """Gymnasium's ``EnvSpec`` of ``env_id`` (None if unknown); ``module:EnvId`` imports ``module``
+    first, as ``gymnasium.make`` does, and raises :class:`TaskError` if it cannot be imported."""
+    module, _, name = env_id.rpartition(":")
+    if module:
+        try:
+            importlib.import_module(module)
+        except Exception as e:  # the user's code: any failure of its import is bad input, said in one line
+            raise TaskError(f"task {env_id!r}: cannot import its module {module!r} ({type(e).__name__}: {e})") from None
+    return gym_registry().get(name)
 
 
 def make_env(env_id: str, *, max_episode_steps: int | None = None, flatten: bool = True) -> gym.Env:

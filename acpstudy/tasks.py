@@ -366,15 +366,13 @@ def get_task(env_id: str, *, target_return: float | None = None, r_max: float | 
         raise TaskError(f"r_max must be a finite number > 0, got {r_max!r}")
     if env_id in registry():
         return registry()[env_id].with_overrides(target_return=target_return, r_max=r_max)
-    from .envs import gym_registry
+    from .envs import gym_registry, gym_spec
 
-    known = gym_registry()
-    if env_id not in known:
-        candidates = list(dict.fromkeys([*registry(), *sorted(known)]))
+    if (spec := gym_spec(env_id)) is None:  # "module:EnvId" imports module first
+        candidates = list(dict.fromkeys([*registry(), *sorted(gym_registry())]))
         close = difflib.get_close_matches(env_id, candidates, n=3, cutoff=0.6)
         hint = f"; did you mean {', '.join(close)}?" if close else ""
         raise TaskError(f"unknown task {env_id!r}{hint}")
-    spec = known[env_id]
     if spec.max_episode_steps is None:
         raise TaskError(f"task {env_id!r} has no time limit (max_episode_steps); acpstudy needs one")
     if target_return is None:

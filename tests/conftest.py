@@ -53,3 +53,17 @@ def quick_spec(ip_task: TaskSpec):
         return StudySpec(task=ip_task.env_id, method=method, space=space, seeds=seeds, budget=budget, target=target)
 
     return make
+
+
+@pytest.fixture
+def user_task(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> str:
+    """A task of the user's own: a module that registers Pendulum at a quarter of Earth's gravity with
+    a 123-step limit, importable here and in worker processes (PYTHONPATH); its ``module:EnvId``."""
+    (tmp_path / "acpstudy_user_tasks.py").write_text(
+        "import gymnasium as gym\n"
+        "gym.register('LowGravityPendulum-v0', entry_point='gymnasium.envs.classic_control.pendulum:PendulumEnv',\n"
+        "             max_episode_steps=123, kwargs={'g': 2.5})\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(tmp_path), os.environ.get("PYTHONPATH")])))
+    return "acpstudy_user_tasks:LowGravityPendulum-v0"

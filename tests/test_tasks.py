@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import pytest
 
+from acpstudy.envs import make_env
 from acpstudy.errors import TaskError
 from acpstudy.tasks import DISCRETE_TASKS, PAPER_TASKS, get_task, paper_table, registry
 
@@ -68,6 +69,21 @@ def test_user_overrides_and_other_gymnasium_tasks() -> None:
         get_task("Pendulum-v1")
     # Discrete tasks are accepted since issue 16 (tests/test_discrete.py).
     assert get_task("CartPole-v1", target_return=400.0).target_source == "user"
+
+
+def test_a_task_registered_by_the_users_own_module(user_task: str) -> None:
+    """Named as ``gymnasium.make`` names one, ``module:EnvId``: importing the module registers it, with
+    its own keyword arguments and time limit."""
+    task = get_task(user_task, target_return=-200.0)
+    assert task.env_id == user_task and task.time_limit == 123 and task.target_source == "user"
+    env = make_env(user_task)
+    assert env.unwrapped.g == 2.5 and env.spec.max_episode_steps == 123
+    module = user_task.split(":")[0]
+    with pytest.raises(TaskError, match=f"unknown task '{module}:Nope-v0'"):
+        get_task(f"{module}:Nope-v0", target_return=1.0)
+    missing = r"'no_such_module_here:X-v0': cannot import its module 'no_such_module_here' \(ModuleNotFoundError"
+    with pytest.raises(TaskError, match=missing):
+        get_task("no_such_module_here:X-v0", target_return=1.0)
 
 
 def test_unknown_task_suggests_close_names() -> None:

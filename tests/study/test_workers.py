@@ -160,6 +160,22 @@ def test_study_run_with_two_workers(tmp_path: Path, cache_dir: Path, ip_expert, 
     assert len(json.loads(proc.stdout)) == 4
 
 
+@pytest.mark.integration
+def test_a_study_of_the_users_own_task_runs_in_worker_processes(tmp_path: Path, user_task: str,
+                                                               cache_dir: Path, capsys) -> None:
+    """``module:EnvId``: the workers, other processes, import the user's module as ``study run`` does."""
+    url = f"sqlite:///{tmp_path / 'user.db'}"
+    rc = main(["study", "run", "--task", user_task, "--method", "np", "--target", "1e9", "--storage", url,
+               "--workers", "1", "--n-trials", "1", "--budget", "256", "--seeds", "1", "--fix", "ppo.n_steps=128",
+               "--fix", "ppo.batch_size=64", "--fix", "eval.every=128", "--fix", "eval.episodes=2",
+               "--cache-dir", str(cache_dir)])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    (trial,) = optuna.load_study(study_name=f"{user_task}-np", storage=url).trials
+    assert trial.state == TrialState.COMPLETE and trial.user_attrs["per_seed"][0]["n_fine"] == 256, out
+    assert trial.user_attrs["config"]["task"]["time_limit"] == 123
+
+
 @pytest.mark.parametrize("stop", ["SIGTERM to study run", "ctrl-C"])
 def test_a_stopped_study_run_exits_130_and_stops_its_workers(tmp_path: Path, quick_spec, cache_dir: Path,
                                                                stop: str) -> None:
