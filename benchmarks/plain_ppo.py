@@ -132,7 +132,7 @@ def figure(out: Path, records: list[dict[str, Any]], ours: str, png: Path, targe
 
     url, study_name = ours.rsplit(":", 1)
     trial = optuna.load_study(study_name=study_name, storage=url).best_trial
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    fig, ax = plt.subplots(figsize=(8, 4.8))
     for curve in trial.user_attrs["curves"]:
         ax.plot([s / 1000 for s in curve["steps"]], curve["mean"], lw=0.8, alpha=0.7,
                 label=f"acpstudy NP ({study_name}), seed {curve['seed']}")
@@ -147,7 +147,7 @@ def figure(out: Path, records: list[dict[str, Any]], ours: str, png: Path, targe
     ax.set_xlabel("environment steps (thousands)")
     ax.set_ylabel("mean return (deterministic)")
     ax.set_title(f"{record['env']}: PPO from scratch, ours and SB3's ({out.name})", fontsize=9)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)  # below: the curves stay visible
     fig.tight_layout()
     fig.savefig(png, dpi=120)
 
