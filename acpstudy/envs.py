@@ -63,7 +63,8 @@ def gym_spec(env_id: str) -> Any:
             importlib.import_module(module)
         except Exception as e:  # the user's code: any failure of its import is bad input, said in one line
             raise TaskError(f"task {env_id!r}: cannot import its module {module!r} ({type(e).__name__}: {e})") from None
-    return gym_registry().get(name)
+    register_robotics()
+    return gym.registry.get(name)  # no copy of the registry, as gym_registry() makes
 
 
 def make_env(env_id: str, *, max_episode_steps: int | None = None, flatten: bool = True) -> gym.Env:

@@ -3,29 +3,21 @@ our NP is SB3's), on real CartPole runs of a few hundred steps."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
+import runpy
 import sys
 from pathlib import Path
 
 import pytest
 
-BENCHMARKS = Path(__file__).parents[1] / "benchmarks"
-
-
-def _script():  # benchmarks/ is not a package
-    spec = importlib.util.spec_from_file_location("plain_ppo", BENCHMARKS / "plain_ppo.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+SCRIPT = str(Path(__file__).parents[1] / "benchmarks" / "plain_ppo.py")  # benchmarks/ is not a package
 
 
 def _run(monkeypatch: pytest.MonkeyPatch, out: Path, *extra: str) -> dict:
     argv = ["plain_ppo.py", "--env", "CartPole-v1", "--zoo-key", "CartPole-v1", "--steps", "512",
             "--every", "256", "--episodes", "2", "--out", str(out), *extra]
     monkeypatch.setattr(sys, "argv", argv)
-    _script().main()
+    runpy.run_path(SCRIPT, run_name="__main__")  # as the command line runs it
     return json.loads(out.read_text())
 
 
@@ -44,14 +36,15 @@ def test_environment_arguments_reach_the_evaluations_and_the_record(tmp_path: Pa
 def test_the_zoo_recipe_is_read_as_rl_zoo3_reads_it() -> None:
     """``lin_X`` is a schedule from X down to 0, not a string handed to PPO; ``normalize`` may be the
     text of VecNormalize's arguments, whose gamma is the algorithm's."""
-    plain = _script()
-    hp, norm, n_envs = plain.split_recipe(plain.zoo_hyperparams("CartPole-v1"))
+    plain = runpy.run_path(SCRIPT)
+    split_recipe = plain["split_recipe"]
+    hp, norm, n_envs = split_recipe(plain["zoo_hyperparams"]("CartPole-v1"))
     assert n_envs == 8 and norm is None and "n_timesteps" not in hp and "policy" not in hp
     assert hp["learning_rate"](1.0) == pytest.approx(1e-3) and hp["learning_rate"](0.5) == pytest.approx(5e-4)
     assert hp["clip_range"](0.25) == pytest.approx(0.05)
-    hp, norm, _ = plain.split_recipe({"normalize": "dict(norm_obs=True, norm_reward=False)", "gamma": 0.9})
+    hp, norm, _ = split_recipe({"normalize": "dict(norm_obs=True, norm_reward=False)", "gamma": 0.9})
     assert norm == {"norm_obs": True, "norm_reward": False, "gamma": 0.9}
-    _, norm, _ = plain.split_recipe({"normalize": True})
+    _, norm, _ = split_recipe({"normalize": True})
     assert norm == {"gamma": 0.99}
 
 
@@ -69,5 +62,5 @@ def test_a_zoo_entry_with_wrappers_is_refused(tmp_path: Path, monkeypatch) -> No
     monkeypatch.setattr(sys, "argv", ["plain_ppo.py", "--env", "PongNoFrameskip-v4", "--zoo-key", "atari",
                                       "--steps", "10", "--out", str(tmp_path / "run.json")])
     with pytest.raises(SystemExit, match="uses env_wrapper, frame_stack"):
-        _script().main()
+        runpy.run_path(SCRIPT, run_name="__main__")
     assert not (tmp_path / "run.json").exists()
