@@ -27,6 +27,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from ..errors import ConfigError
+from ..methods import ABLATIONS, ACP
 from ..records import SeedCurve, SeedResult, SeedSummary, penalised_steps
 from ..storage import open_storage, redact
 from ..storage.queries import best_trial, trial_counts
@@ -123,6 +124,9 @@ class Collection:
     sweeps: list[SweepResult] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
     studies: dict[str, StudyInfo] = field(default_factory=dict)  #: every readable acpstudy study
+    #: per task with an ablation study, every COMPLETE trial of its ACP studies (tuning and
+    #: re-evaluation): what an ablation is paired with, the same configuration on the same seeds
+    acp_runs: dict[str, list[MethodResult]] = field(default_factory=dict)
 
     @property
     def tasks(self) -> list[str]:
@@ -226,7 +230,28 @@ def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Coll
     # A cell is the best of its tuning studies (the default pass and a search beside it, say), and
     # its trial count is theirs together: methods are compared at the trials they were given.
     out.results = {key: dataclasses.replace(r, trials=searched[key]) for key, r in out.results.items()}
+    out.acp_runs = _acp_runs(storage, specs, out.problems)
     return out
+
+
+def _acp_runs(storage: Any, specs: dict[str, StudyInfo], problems: list[str]) -> dict[str, list[MethodResult]]:
+    """Every COMPLETE trial of the ACP studies (tuning, re-evaluation) of the tasks that have an
+    ablation study, as results without curves; the other tasks' studies are not read."""
+    ablated = {spec.task for spec in specs.values() if spec.method in ABLATIONS and spec.purpose == "tune"}
+    runs: dict[str, list[MethodResult]] = {}
+    for name, spec in sorted(specs.items()):
+        if spec.task not in ablated or spec.method != ACP or spec.purpose not in ("tune", "reeval"):
+            continue
+        study = optuna.load_study(study_name=name, storage=storage)
+        for trial in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+            per_seed = _per_seed(trial, f"study {name}", problems)
+            if per_seed is not None:
+                runs.setdefault(spec.task, []).append(MethodResult(
+                    task=spec.task, method=ACP, study=name, trial=trial.number, per_seed=per_seed, curves=(),
+                    reevaluated=spec.purpose == "reeval", source=name,
+                    params=dict(trial.user_attrs.get("params", trial.params)), target=spec.target,
+                    budget=spec.budget))
+    return runs
 
 
 def _rank(r: MethodResult) -> tuple[int, int, int, float]:

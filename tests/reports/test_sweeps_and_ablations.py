@@ -53,8 +53,11 @@ def test_ablation_table(storage_copy: str, tmp_path: Path, cache_dir: Path,
     assert main(["export", "--storage", storage_copy, "--out", str(tmp_path / "r"), "--no-reeval"]) == 0
     capsys.readouterr()
     (row,) = csv.DictReader((tmp_path / "r" / "ablations.csv").open())
-    table = {r["env"]: r for r in csv.DictReader((tmp_path / "r" / "table1.csv").open())}["InvertedPendulum"]
-    assert row["acp_n_tot"] == table["acp_n_tot"] and row["no_ext_seeds"] == "2"
+    acp, no_ext = (optuna.load_study(study_name=n, storage=storage_copy).trials[0] for n in ("ip-acp", "ip-acp-no-ext"))
+    # ACP of the ablation's configuration on its seeds (0, 1) where the grid gave both the same
+    # learning rate, else the cell (ACP's best re-evaluated on 1000, 1001), marked
+    paired = "ip-acp t0, seeds 0-1" if acp.params == no_ext.params else "ip-acp.reeval-t0, seeds 1000-1001 †"
+    assert row["acp_ext_run"] == paired and row["no_ext_seeds"] == "2"
     if row["acp_n_tot"] and row["no_ext_n_tot"]:
         expect = 100 * (1 - float(row["acp_n_tot"]) / float(row["no_ext_n_tot"]))
         assert float(row["gain_ext_percent"]) == pytest.approx(expect, rel=1e-4)
