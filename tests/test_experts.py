@@ -335,3 +335,31 @@ def test_a_recheck_refuses_a_changed_actor_and_a_corrupted_record_without_writin
         f"acpstudy: error: the record {str(folder / 'meta.json')!r} is corrupted (JSONDecodeError): "
         "no window to recheck against"]
     assert sorted(p.name for p in folder.iterdir()) == ["meta.json", "policy.npz"]  # no temporary left behind
+
+
+def test_an_expert_of_the_user_s_own_task_is_trained_into_the_bank_and_taken_at_its_target(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """InvertedPendulum-v4 is outside the registry (its v5 is the paper's): ``experts train`` takes
+    its G_tar (before: the one-line error told a user to give --target, which experts train had no
+    flag for), lists it after the registry, rechecks it, and a study at that G_tar finds it."""
+    from acpstudy.cli import main
+    from acpstudy.experts import shipped_expert
+
+    bank = tmp_path / "bank"
+    monkeypatch.setenv("ACPSTUDY_EXPERT_BANK", str(bank))
+    train = ["experts", "train", "--task", "InvertedPendulum-v4", "--bank", str(bank)]
+    assert main(train) == 2  # no G_tar: refused in one line, nothing written
+    assert "give its target return (--target VALUE)" in capsys.readouterr().err and not bank.exists()
+    assert main([*train, "--target", "100"]) == 0  # a low G_tar: an expert within a few thousand steps
+    capsys.readouterr()
+    assert main(["experts", "--bank", str(bank), "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    own = listed[-1]
+    assert own["task"] == "InvertedPendulum-v4" and own["status"] == "shipped" and own["target"] == 100
+    assert own["in_window"] and own["recipe_matches"] and [e["task"] for e in listed].count("InvertedPendulum-v4") == 1
+    assert main(["experts", "recheck", "--task", "InvertedPendulum-v4", "--bank", str(bank), "--episodes", "4",
+                 "--batch", "4"]) == 0
+    assert json.loads((bank / "InvertedPendulum-v4" / "meta.json").read_text())["recheck"]["episodes"] == 4
+    expert = shipped_expert(get_task("InvertedPendulum-v4", target_return=100))
+    assert expert is not None and expert.info.source == f"bank:{bank / 'InvertedPendulum-v4'}"
+    assert shipped_expert(get_task("InvertedPendulum-v4", target_return=200)) is None  # another window

@@ -100,17 +100,23 @@ def default_bank() -> Path:
 
 
 def bank_entries(bank: Path | None = None, config: ExpertConfig | None = None) -> list[BankEntry]:
-    """Every registry task (the paper's, then the discrete ones) with what the bank holds for it."""
+    """Every registry task (the paper's, then the discrete ones) with what the bank holds for it,
+    then the tasks of the user's own the bank holds (``experts train --target``), by name."""
     bank = bank or default_bank()
     config = config or ExpertConfig()
+    registry = (*PAPER_TASKS, *DISCRETE_TASKS)
+    own = sorted(p.name for p in bank.iterdir() if p.name not in registry and not p.name.startswith(".")
+                 and (p / META_FILE).is_file()) if bank.is_dir() else []
     rows = []
-    for env_id in (*PAPER_TASKS, *DISCRETE_TASKS):
-        task = get_task(env_id)
-        algo = config.algo or task.expert_algo
+    for env_id in (*registry, *own):
         folder, snap = bank / env_id, bank / ".snapshots" / env_id
         info = None
         if (folder / META_FILE).is_file():
             info = ExpertInfo.from_dict(json.loads((folder / META_FILE).read_text()))
+        # a task of the user's own: at the G_tar its expert was trained for (its record's window)
+        target = None if env_id in registry or info is None else (info.window or {}).get("target")
+        task = get_task(env_id, target_return=None if target is None else float(target))
+        algo = config.algo or task.expert_algo
         snapshot_steps = snapshot_buffer = None
         if (snap / "state.json").is_file():
             snapshot_steps = int(json.loads((snap / "state.json").read_text()).get("steps", 0))
@@ -133,11 +139,14 @@ def bank_entries(bank: Path | None = None, config: ExpertConfig | None = None) -
 
 
 def train_into_bank(env_id: str, config: ExpertConfig | None = None, *, bank: Path | None = None,
-                    replace: bool = False, progress: bool = True) -> ExpertInfo:
-    """Train (or resume) the expert of ``env_id`` and put it in the bank."""
+                    replace: bool = False, progress: bool = True, target_return: float | None = None,
+                    r_max: float | None = None) -> ExpertInfo:
+    """Train (or resume) the expert of ``env_id`` and put it in the bank. A task outside the
+    registry (a Gymnasium id, or ``module:EnvId``) needs ``target_return``, its G_tar, as a study
+    of it does; a study at that G_tar then takes the bank's expert, on any machine."""
     bank = bank or default_bank()
     config = config or ExpertConfig()
-    task = get_task(env_id)
+    task = get_task(env_id, target_return=target_return, r_max=r_max)
     folder = bank / task.env_id
     fingerprint = expert_fingerprint(task, config)
     if (folder / META_FILE).is_file():

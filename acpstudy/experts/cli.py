@@ -56,7 +56,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from .bank import train_into_bank
 
     for task in args.tasks:
-        info = train_into_bank(task, _config(args), bank=args.bank, replace=args.replace, progress=True)
+        info = train_into_bank(task, _config(args), bank=args.bank, replace=args.replace, progress=True,
+                               target_return=args.target, r_max=args.r_max)
         print(f"{task}: {info.algo} expert, return {info.achieved_return:.4g} ± {info.achieved_std:.3g} over "
               f"{info.final_episodes} episodes (normalised {info.normalised:.3f}), {info.training_steps:,} steps")
     return 0
@@ -113,6 +114,9 @@ def register(sub: Any) -> None:
     train = esub.add_parser("train", help="train (or resume) experts into the bank")
     train.add_argument("--task", dest="tasks", action="append", required=True, metavar="TASK", help="repeatable")
     train.add_argument("--replace", action="store_true", help="replace a bank expert of another recipe")
+    train.add_argument("--target", type=number, help="G_tar of a task outside the registry (a Gymnasium id or "
+                       "module:EnvId), as its studies will give it")
+    train.add_argument("--r-max", type=number, help="its reward bound (ACP's extended step limit)")
     common(train)
     train.set_defaults(handler=_cmd_train)
     recheck = esub.add_parser("recheck", help="score shipped experts on fresh episodes, into their records")

@@ -87,7 +87,7 @@ def recheck_expert(env_id: str, bank: Path, *, episodes: int = 400, batch: int =
         raise ExpertError(f"the record {str(meta_file)!r} is corrupted ({exc.__class__.__name__}): "
                           "no window to recheck against") from None
     check_hash(folder / ACTOR_FILE, meta)
-    expert = load_expert(folder / ACTOR_FILE, get_task(env_id))
+    expert = load_expert(folder / ACTOR_FILE, get_task(env_id, target_return=window["target"]))  # any task
     seed = stage_seed(int(meta.get("seed") or 0), "expert-recheck") if seed is None else seed
     result = score_fresh(expert.act, env_id, window, episodes=episodes, batch=batch, seed=seed, flatten=False,
                          progress=progress)
