@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+from ..tasks import DISCRETE_TASKS, PAPER_TASKS
+
 __all__: list[str] = []  # private helpers of the report modules (table, ablations, paper)
 
 
@@ -13,7 +15,9 @@ def _k(steps: float) -> str:
 
 
 def _name(task: str) -> str:
-    return task.split("-v")[0]
+    """A registry task as the paper names it (no version); another task by its whole id, so that
+    Ant-v4 beside the paper's Ant-v5 in one storage is a row of its own name."""
+    return task.split("-v")[0] if task in PAPER_TASKS or task in DISCRETE_TASKS else task
 
 
 def _pct(v: float | None) -> str:

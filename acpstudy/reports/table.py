@@ -164,7 +164,7 @@ def table_one(collection: Collection, tasks: Sequence[str] | None = None) -> Tab
         reds = {x: reduction(acp, results[x]) for x in COMPARED}
         cis = {x: reduction_ci(acp, results[x]) for x in COMPARED}
         pen = {x: penalised_reduction(acp, results[x]) for x in COMPARED}
-        row = TableRow(task, results, reds, cis, pen, paper.get(_name(task)))
+        row = TableRow(task, results, reds, cis, pen, paper.get(task.split("-v")[0]))  # Ant-v4: the paper's Ant
         if not any(results.values()):
             problems.append(f"{task}: no study yet; its row shows 'n/a'")
         else:

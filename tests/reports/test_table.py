@@ -165,3 +165,14 @@ def test_the_markdown_says_nothing_is_left_out_when_nothing_is(collection: Colle
     table = table_one(collection, tasks=PAPER_TASKS)
     assert all(table.penalised[x].tasks == table.penalised_measured[x].tasks for x in table.penalised)
     assert "leaves out the tasks" not in to_markdown(table)
+
+
+def test_a_task_outside_the_registry_is_a_row_of_its_whole_id_beside_the_paper_s(collection: Collection) -> None:
+    """Ant-v4 (the task Ant's G_tar was measured on) and the paper's Ant-v5 in one storage: two
+    rows, not two called "Ant"; Ant-v4 is still set beside the paper's Ant row."""
+    for task in ("Ant-v5", "Ant-v4"):
+        collection.results[(task, "acp")] = _result(task, "acp", [90_000, 95_000, 100_000])
+    by_env = {r["env"]: r for r in csv.DictReader(io.StringIO(to_csv(table_one(collection))))}
+    assert {"Ant", "Ant-v4", "CartPole"} <= set(by_env)
+    assert float(by_env["Ant-v4"]["paper_acp_n_tot"]) == float(by_env["Ant"]["paper_acp_n_tot"]) == 98_700
+    assert by_env["Ant-v4"]["acp_at_most_paper"] == "yes"
