@@ -3,24 +3,14 @@ finished (real SQLite studies of NP on InvertedPendulum, a few seconds)."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import optuna
 import pytest
+from benchmark_scripts import load_script as _script
 from optuna.trial import TrialState
 
 from acpstudy.study import create_study, run_worker
-
-SCRIPT = Path(__file__).parents[2] / "benchmarks" / "more_seeds.py"
-
-
-def _script():  # benchmarks/ is not a package
-    spec = importlib.util.spec_from_file_location("more_seeds", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_the_finished_seed_is_kept_and_only_the_new_one_runs(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
@@ -28,7 +18,7 @@ def test_the_finished_seed_is_kept_and_only_the_new_one_runs(tmp_path: Path, qui
     create_study("ip-np", quick_spec(method="np", budget=256), storage_url=url, cache_dir=cache_dir)
     run_worker("ip-np", url, n_trials=1, cache_dir=cache_dir)
     (before,) = optuna.load_study(study_name="ip-np", storage=url).trials
-    assert _script().more_seeds(url, "ip-np", 2).endswith("trial 0 waits with 1 finished seed(s) carried")
+    assert _script("more_seeds").more_seeds(url, "ip-np", 2).endswith("trial 0 waits with 1 finished seed(s) carried")
     study = optuna.load_study(study_name="ip-np", storage=url)
     assert study.user_attrs["acpstudy.spec"]["seeds"] == [0, 1]
     (waiting,) = study.trials
@@ -54,7 +44,7 @@ def test_failed_attempts_are_kept_with_their_times(tmp_path: Path, quick_spec, c
         state=TrialState.FAIL, params=done.params, distributions=done.distributions,
         user_attrs={"worker": "vm:1:0", "wall_seconds": 12.5}, system_attrs={"retry_history": [0]}))
     (failed,) = study.get_trials(states=(TrialState.FAIL,))
-    message = _script().more_seeds(url, "ip-np", 2)
+    message = _script("more_seeds").more_seeds(url, "ip-np", 2)
     assert message.endswith("1 finished seed(s) carried; 1 failed attempt(s) kept")
     new = optuna.load_study(study_name="ip-np", storage=url).trials
     assert [t.state for t in new] == [TrialState.WAITING, TrialState.FAIL]
@@ -71,9 +61,9 @@ def test_a_study_not_of_that_shape_is_refused_and_left_as_it_was(tmp_path: Path,
         create_study(name, quick_spec(method="np", budget=256), storage_url=url, cache_dir=cache_dir)
         run_worker(name, url, n_trials=trials, cache_dir=cache_dir)
     with pytest.raises(SystemExit, match=r"has 2 trial\(s\) \(COMPLETE, COMPLETE\), not one COMPLETE trial and"):
-        _script().more_seeds(url, "two", 3)
+        _script("more_seeds").more_seeds(url, "two", 3)
     with pytest.raises(SystemExit, match="seeds \\[0\\] do not extend the study's \\[0\\]"):
-        _script().more_seeds(url, "one", 1)
+        _script("more_seeds").more_seeds(url, "one", 1)
     for name, trials in (("two", 2), ("one", 1)):
         study = optuna.load_study(study_name=name, storage=url)
         assert len(study.trials) == trials and study.user_attrs["acpstudy.spec"]["seeds"] == [0]
@@ -105,7 +95,7 @@ def test_np_that_missed_may_keep_one_seed(tmp_path: Path, quick_spec, cache_dir:
     _waiting_with_seed0(url, "ip-np", spec, cache_dir)
     carried = optuna.load_study(study_name="ip-np", storage=url).trials[1].user_attrs["resumed"]
     assert [s["seed"] for s in carried["per_seed"]] == [0]
-    assert _script().more_seeds(url, "ip-np", 1).endswith("trial 0 waits with 1 finished seed(s) carried; "
+    assert _script("more_seeds").more_seeds(url, "ip-np", 1).endswith("trial 0 waits with 1 finished seed(s) carried; "
                                                           "1 failed attempt(s) kept")
     study = optuna.load_study(study_name="ip-np", storage=url)
     assert study.user_attrs["acpstudy.spec"]["seeds"] == [0]
@@ -119,7 +109,7 @@ def test_fewer_seeds_are_refused_where_a_seed_reached(tmp_path: Path, quick_spec
     url = f"sqlite:///{tmp_path / 's.db'}"
     _waiting_with_seed0(url, "ip-np", quick_spec(method="np", budget=256, seeds=(0, 1), target=1.0), cache_dir)
     with pytest.raises(SystemExit, match=r"seed\(s\) \[0\] of 'ip-np' reached G_tar: NP's one-seed rule"):
-        _script().more_seeds(url, "ip-np", 1)
+        _script("more_seeds").more_seeds(url, "ip-np", 1)
     study = optuna.load_study(study_name="ip-np", storage=url)
     assert study.user_attrs["acpstudy.spec"]["seeds"] == [0, 1]
     assert [t.state for t in study.trials] == [TrialState.FAIL, TrialState.WAITING]

@@ -5,24 +5,14 @@ recreated by ``more_seeds.py`` keeps the replaced trial's run time, checkpoints 
 from __future__ import annotations
 
 import datetime as dt
-import importlib.util
 import json
 from pathlib import Path
 
 import optuna
+from benchmark_scripts import load_script as _script
 from optuna.trial import TrialState
 
 from acpstudy.study import create_study, run_worker
-
-BENCHMARKS = Path(__file__).parents[2] / "benchmarks"
-
-
-def _script(name: str):  # benchmarks/ is not a package
-    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_a_trial_left_running_ends_at_its_last_heartbeat(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
