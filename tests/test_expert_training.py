@@ -202,7 +202,9 @@ def test_the_experts_command_lists_every_paper_task() -> None:
     out = subprocess.run([sys.executable, "-m", "acpstudy", "experts", "--json"], capture_output=True, text=True,
                          check=True).stdout
     rows = json.loads(out)
-    assert [r["task"] for r in rows] == [*PAPER_TASKS, *DISCRETE_TASKS]
+    registry = [*PAPER_TASKS, *DISCRETE_TASKS]
+    assert [r["task"] for r in rows][:len(registry)] == registry
+    assert [r["task"] for r in rows][len(registry):] == ["Ant-v4"]  # then the bank's tasks of the user's own
     assert {"task", "algo", "return", "target", "normalised", "in_window", "sha256"} <= set(rows[0])
     ip = next(r for r in rows if r["task"] == IP)
     assert ip["status"] == "shipped" and ip["in_window"] and 0.65 <= ip["normalised"] <= 0.75 and ip["episodes"] >= 100
