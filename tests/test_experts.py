@@ -363,3 +363,12 @@ def test_an_expert_of_the_user_s_own_task_is_trained_into_the_bank_and_taken_at_
     expert = shipped_expert(get_task("InvertedPendulum-v4", target_return=100))
     assert expert is not None and expert.info.source == f"bank:{bank / 'InvertedPendulum-v4'}"
     assert shipped_expert(get_task("InvertedPendulum-v4", target_return=200)) is None  # another window
+    # a module:EnvId expert whose module this process cannot import: listed as such, the rest still listed
+    import shutil
+
+    shutil.copytree(bank / "InvertedPendulum-v4", bank / "acpstudy_no_such_module:Gone-v0")
+    capsys.readouterr()
+    assert main(["experts", "--bank", str(bank), "--json"]) == 0
+    gone = json.loads(capsys.readouterr().out)[-1]
+    assert gone["task"] == "acpstudy_no_such_module:Gone-v0" and gone["status"].startswith("unavailable (")
+    assert "cannot import its module" in gone["status"] and not gone["recipe_matches"]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..errors import ExpertError
+from ..errors import ExpertError, TaskError
 from ..tasks import DISCRETE_TASKS, PAPER_TASKS, get_task
 from .record import META_FILE, ExpertConfig, ExpertInfo
 from .snapshots import snapshot_buffer_kind
@@ -115,7 +115,14 @@ def bank_entries(bank: Path | None = None, config: ExpertConfig | None = None) -
             info = ExpertInfo.from_dict(json.loads((folder / META_FILE).read_text()))
         # a task of the user's own: at the G_tar its expert was trained for (its record's window)
         target = None if env_id in registry or info is None else (info.window or {}).get("target")
-        task = get_task(env_id, target_return=None if target is None else float(target))
+        try:
+            task = get_task(env_id, target_return=None if target is None else float(target))
+        except TaskError as exc:  # a module:EnvId whose module is not importable here: listed, not taken
+            assert info is not None  # registry tasks always resolve
+            rows.append(BankEntry(task=env_id, status=f"unavailable ({exc})", algo=info.algo, backend=info.backend,
+                                  info=info, snapshot_steps=None, snapshot_buffer=None, target=target,
+                                  expert_target=info.target_return, fingerprint_matches=False))
+            continue
         algo = config.algo or task.expert_algo
         snapshot_steps = snapshot_buffer = None
         if (snap / "state.json").is_file():
