@@ -16,6 +16,7 @@
 # (default 1: NP runs 1e6 steps), BUDGET (default 300000), BIN.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+. benchmarks/copy_storage.sh
 BIN=${BIN:-.venv/bin}
 WORK=${WORK:-runs/table1.db}
 COMMITTED=${COMMITTED:-benchmarks/results/reproduction/studies.db}
@@ -34,8 +35,5 @@ for method in $METHODS; do
   echo "== Ant-v4 $method: $seeds seed(s), budget $budget ($(date -u +%FT%TZ))"
   "$BIN/acpstudy" study run "${TASK[@]}" --method "$method" --storage "sqlite:///$WORK" --workers 1 \
     --n-trials 1 --budget "$budget" --seeds "$seeds" --eval-every 2000 --eval-screen 5 --checkpoints "$CHECKPOINTS"
-  "$BIN/python" -c 'import sqlite3, sys
-src, dst = sqlite3.connect(sys.argv[1]), sqlite3.connect(sys.argv[2] + ".tmp")
-src.backup(dst); dst.close(); src.close()' "$WORK" "$COMMITTED"
-  mv "$COMMITTED.tmp" "$COMMITTED"
+  copy_storage "$WORK" "$COMMITTED"
 done

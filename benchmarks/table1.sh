@@ -83,12 +83,8 @@ if [ ! -e "$WORK" ] && [ -e "$COMMITTED" ]; then
   echo "resuming from $COMMITTED"
 fi
 
-checkpoint() {  # the working storage, copied consistently to the committed file
-  "$BIN/python" -c 'import sqlite3, sys
-src, dst = sqlite3.connect(sys.argv[1]), sqlite3.connect(sys.argv[2] + ".tmp")
-src.backup(dst); dst.close(); src.close()' "$WORK" "$COMMITTED"
-  mv "$COMMITTED.tmp" "$COMMITTED"
-}
+. benchmarks/copy_storage.sh
+checkpoint() { copy_storage "$WORK" "$COMMITTED"; }  # the working storage, copied consistently to the committed file
 
 eval_every() {  # sparse evaluations where an episode is 1000 steps (30 of them per evaluation)
   case $1 in

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from benchmark_scripts import load_script
 
 SCRIPT = str(Path(__file__).parents[1] / "benchmarks" / "plain_ppo.py")  # benchmarks/ is not a package
 
@@ -36,9 +37,9 @@ def test_environment_arguments_reach_the_evaluations_and_the_record(tmp_path: Pa
 def test_the_zoo_recipe_is_read_as_rl_zoo3_reads_it() -> None:
     """``lin_X`` is a schedule from X down to 0, not a string handed to PPO; ``normalize`` may be the
     text of VecNormalize's arguments, whose gamma is the algorithm's."""
-    plain = runpy.run_path(SCRIPT)
-    split_recipe = plain["split_recipe"]
-    hp, norm, n_envs = split_recipe(plain["zoo_hyperparams"]("CartPole-v1"))
+    plain = load_script("plain_ppo")
+    split_recipe = plain.split_recipe
+    hp, norm, n_envs = split_recipe(plain.zoo_hyperparams("CartPole-v1"))
     assert n_envs == 8 and norm is None and "n_timesteps" not in hp and "policy" not in hp
     assert hp["learning_rate"](1.0) == pytest.approx(1e-3) and hp["learning_rate"](0.5) == pytest.approx(5e-4)
     assert hp["clip_range"](0.25) == pytest.approx(0.05)
