@@ -128,8 +128,21 @@ def _sqlite_pragmas(engine: Any) -> None:
 
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        import sqlite3
+        import time
+
         cursor = dbapi_connection.cursor()
-        cursor.execute("PRAGMA journal_mode=WAL")
+        # Switching a rollback-journal file to WAL needs it to itself, and SQLite answers "database
+        # is locked" at once, busy timeout or not, while another process opens it at the same
+        # moment (two re-evaluation queues claiming one study, 2026-12-23): wait, as a writer does.
+        for attempt in range(100):
+            try:
+                cursor.execute("PRAGMA journal_mode=WAL")
+                break
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) or attempt == 99:
+                    raise
+                time.sleep(0.1)
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.close()
 
