@@ -5,7 +5,8 @@ evaluation curves) and the shipped experts, and sets beside ACP's n_tot and the 
 
 * G_tar's rule, shortened from ``acpstudy tasks`` (the zoo's PPO score after 1e6 steps, an
   off-policy agent's score, Gymnasium's threshold, or measured with PPO);
-* the expert's normalised return (in brackets its recheck on 400 fresh episodes);
+* the expert's algorithm and normalised return (in brackets its recheck on 400 fresh episodes),
+  and on how many tasks ACP reached G_tar with a PPO expert and with an off-policy one;
 * how far fine-tuning got, normalised (R - R_trivial) / (G_tar - R_trivial) with the expert
   window's R_trivial (1.0 = G_tar), mean over seeds: BC's step-0 return, the best evaluation of
   each seed's curve, the last evaluation;
@@ -72,6 +73,7 @@ class Row:
     final: float | None
     ev: float | None
     untrained: str | None = None  #: why the critic had no targets (a blank EV), from the records
+    algo: str = ""  #: the expert's algorithm ("" where the bank has no expert of the task)
 
     @property
     def kind(self) -> str:
@@ -91,7 +93,7 @@ def _mean(xs: list[float | None]) -> float | None:
     return float(np.mean(kept)) if kept else None
 
 
-def row_of(result: MethodResult, trivial: float | None, expert: str) -> Row:
+def row_of(result: MethodResult, trivial: float | None, expert: str, algo: str = "") -> Row:
     task = get_task(result.task)
     target = result.target if result.target is not None else task.target_return
 
@@ -112,6 +114,7 @@ def row_of(result: MethodResult, trivial: float | None, expert: str) -> Row:
         final=_mean([norm(s.final_return) for s in result.per_seed]),
         ev=_mean([s.critic_heldout_ev for s in result.per_seed]),
         untrained=untrained_critic(result),
+        algo=algo,
     )
 
 
@@ -158,9 +161,23 @@ def table(rows: list[Row], missing: list[str]) -> str:
     for r in rows:
         kinds.setdefault(r.kind, []).append(r.task)
     summary = [f"* **{k}** ({len(v)}): {', '.join(v)}" for k, v in kinds.items()]
+    summary += ["", by_algorithm(rows)] if any(r.algo for r in rows) else []
     notes = [f"Critic EV blank ({r.task}): {r.untrained}." for r in rows if r.untrained]
     summary += [""] + notes if notes else []
     return "\n".join([__doc__.split("\n\n")[0], "", *lines, "", *summary]) + "\n"
+
+
+def by_algorithm(rows: list[Row]) -> str:
+    """On how many tasks ACP reached G_tar on every seed, by the family of the task's expert: PPO
+    (the fine-tuner's own Gaussian policy) or off-policy (TD3, SAC, TQC)."""
+    parts = []
+    for family, members in (("PPO", lambda a: a == "ppo"), ("off-policy", lambda a: a not in ("", "ppo"))):
+        of = [r for r in rows if members(r.algo)]
+        if of:
+            reached = [r.task for r in of if r.reached == r.seeds]
+            parts.append(f"with {family} experts ACP reached on every seed on {len(reached)} of {len(of)} "
+                         f"tasks ({', '.join(reached) or 'none'})")
+    return "By the expert's algorithm: " + "; ".join(parts) + "."
 
 
 def figure(rows: list[Row], out: Path) -> None:
@@ -214,7 +231,7 @@ def main() -> None:
             continue
         info = experts.get(env_id)
         trivial = None if info is None or not info.window else info.window.get("baseline")
-        rows.append(row_of(result, trivial, expert_text(info)))
+        rows.append(row_of(result, trivial, expert_text(info), "" if info is None else info.algo))
     text = table(rows, missing)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)

@@ -11,7 +11,7 @@ each task's reduction of ACP against AP what might explain it:
   (G_tar - R_trivial) with the expert window's R_trivial (1.0 = at G_tar);
 * the critic's fit: its explained variance on held-out rollout episodes (mean over seeds);
   "untrained" where n_rol <= T_ext - T, so that no rollout return was within tau of its value;
-* the expert's normalised return (``acpstudy experts``; in brackets its recheck on 400 fresh
+* the expert's algorithm and normalised return (``acpstudy experts``; in brackets its recheck on 400 fresh
   episodes, ``acpstudy experts recheck``).
 
 A reduction is the strict one where both methods reached G_tar on every seed, else the penalised
@@ -57,12 +57,12 @@ def _num(row: dict[str, str], key: str) -> float | None:
 
 
 def expert_text(info: ExpertInfo | None) -> str:
-    """The expert's normalised return as its training recorded it, and its recheck on fresh
-    episodes where one ran (``acpstudy experts recheck``)."""
+    """The expert's algorithm and normalised return as its training recorded it, and its recheck
+    on fresh episodes where one ran (``acpstudy experts recheck``)."""
     if info is None:
         return ""
     rc = info.recheck
-    return f"{info.normalised:.2f}" + ("" if not rc else f" ({rc['normalised']:.2f})")
+    return f"{info.algo} {info.normalised:.2f}" + ("" if not rc else f" ({rc['normalised']:.2f})")
 
 
 def main() -> None:
