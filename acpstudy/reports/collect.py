@@ -32,7 +32,7 @@ from ..records import SeedCurve, SeedResult, SeedSummary, penalised_steps
 from ..storage import open_storage, redact
 from ..storage.queries import best_trial, trial_counts
 from ..study.names import SPEC_ATTR
-from .targets import one_target_per_task, superseded
+from .targets import expert_identity, one_expert_per_task, one_target_per_task, superseded
 
 if TYPE_CHECKING:
     from ..study.spec import StudySpec
@@ -52,6 +52,7 @@ class StudyInfo:
     grid: dict[str, list[Any]]  #: the gridded (categorical) dimensions: name -> values
     target: float | None  #: G_tar the study ran to (the stored task's, or the user's)
     budget: int | None = None  #: fine-tuning steps per seed (None: a definition without one)
+    expert: str | None = None  #: what its pretraining learned from (:func:`.targets.expert_identity`)
 
     @classmethod
     def read(cls, spec: Any, task: Any) -> StudyInfo:
@@ -171,14 +172,16 @@ def reeval_name(study: str, trial: int) -> str:
 def reported_studies(summaries: Iterable[Any], problems: list[str], *, tasks: Iterable[str] | None = None,
                      storage: str = "the storage") -> dict[str, StudyInfo]:
     """The studies the tables report (of ``tasks`` only, if given), by name: acpstudy's, not
-    superseded, readable, and at their task's one G_tar; the others are named in ``problems``."""
+    superseded, readable, at their task's one G_tar and on its one expert; the others are named in
+    ``problems``."""
     specs: dict[str, StudyInfo] = {}
     for s in summaries:
         raw = s.user_attrs.get(SPEC_ATTR)
         if raw is None or superseded(s, problems):
             continue  # a study of someone else's (not ours to report), or one superseded
         try:
-            specs[s.study_name] = StudyInfo.read(raw, s.user_attrs.get("acpstudy.task"))
+            specs[s.study_name] = dataclasses.replace(StudyInfo.read(raw, s.user_attrs.get("acpstudy.task")),
+                                                      expert=expert_identity(s.user_attrs))
         except (ConfigError, KeyError, TypeError, ValueError) as exc:
             problems.append(f"study {s.study_name}: unreadable {SPEC_ATTR} attribute ({exc}); skipped")
     if tasks is not None:
@@ -188,7 +191,7 @@ def reported_studies(summaries: Iterable[Any], problems: list[str], *, tasks: It
         if not specs:
             problems.append(f"no studies of {', '.join(sorted(wanted))} in {storage} "
                             f"(its tasks: {', '.join(present) or 'none'})")
-    return one_target_per_task(specs, problems)
+    return one_expert_per_task(one_target_per_task(specs, problems), problems)
 
 
 def collect(storage_url: str | None, tasks: Iterable[str] | None = None) -> Collection:

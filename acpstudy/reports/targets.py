@@ -1,5 +1,6 @@
-"""One G_tar per task row: studies that ran to another target than the task's current one stay out,
-as do studies marked superseded."""
+"""One G_tar and one expert per task row: studies that ran to another target than the task's
+current one stay out, as do studies that learned from another expert than the bank's for the task
+and studies marked superseded."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from .collect import StudyInfo
 
-__all__ = ["one_target_per_task", "superseded"]
+__all__ = ["expert_identity", "one_expert_per_task", "one_target_per_task", "superseded"]
 
 
 def one_target_per_task(specs: dict[str, StudyInfo], problems: list[str]) -> dict[str, StudyInfo]:
@@ -56,3 +57,54 @@ def superseded(summary: Any, problems: list[str]) -> bool:
 
 def _same_target(a: float | None, b: float) -> bool:
     return a is not None and math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-9)
+
+
+def expert_identity(attrs: dict[str, Any]) -> str | None:
+    """What a study's pretraining learned from, as a row compares it: its expert's algorithm and
+    file (sha256), or its demonstrations' file; None for a study with neither (NP, or a study whose
+    first worker has not built its expert yet)."""
+    from ..study.names import DEMOS_ATTR, EXPERT_ATTR
+
+    expert, demos = attrs.get(EXPERT_ATTR), attrs.get(DEMOS_ATTR)
+    if isinstance(expert, dict) and isinstance(expert.get("info"), dict):
+        info = expert["info"]
+        return f"{info.get('algo') or '?'} expert {str(info.get('file_sha256') or expert.get('artifact_id'))[:12]}"
+    if isinstance(demos, dict):
+        return f"demonstrations {demos.get('source') or demos.get('file')}"
+    return None
+
+
+def _bank_identity(task: str) -> str | None:
+    """:func:`expert_identity` of the bank's expert of ``task`` (``acpstudy experts``), if it has one."""
+    from ..experts.bank import bank_entries
+
+    info = next((e.info for e in bank_entries() if e.task == task), None)
+    return None if info is None else f"{info.algo} expert {info.file_sha256[:12]}"
+
+
+def one_expert_per_task(specs: dict[str, StudyInfo], problems: list[str]) -> dict[str, StudyInfo]:
+    """A task's row compares its pretrained methods on one expert (the paper fixes n_exp for all of
+    them). Where the task's studies learned from different experts (one run with ``--set
+    expert.algo=ppo`` or ``--expert`` beside the default passes, say), those of the bank's expert
+    for the task stay and each other one is left out and named; where none learned from the
+    bank's, the row mixes them and says so."""
+    by_task: dict[str, list[str]] = {}
+    for name, spec in specs.items():
+        if spec.expert is not None:
+            by_task.setdefault(spec.task, []).append(name)
+    keep = dict(specs)
+    for task, names in sorted(by_task.items()):
+        experts = sorted({str(specs[n].expert) for n in names})
+        if len(experts) <= 1:
+            continue
+        shipped = _bank_identity(task)
+        if shipped not in experts:
+            problems.append(f"{task}: its studies learned from {len(experts)} experts ({'; '.join(experts)}); "
+                            "its row mixes them")
+            continue
+        for n in sorted(names):
+            if specs[n].expert != shipped:
+                del keep[n]
+                problems.append(f"study {n}: learned from the {specs[n].expert}, not {task}'s bank {shipped}; "
+                                "left out of the tables")
+    return keep

@@ -102,3 +102,25 @@ def test_the_best_trial_of_a_search_with_sampler_options_is_re_evaluated(tmp_pat
                                  .user_attrs["acpstudy.spec"])
     assert (reeval.sampler, reeval.sampler_options, reeval.pruner, reeval.pruner_options) == ("random", {}, "none", {})
     assert reeval.seeds == (1000,) and reeval.purpose == "reeval"
+
+
+def test_a_study_that_learned_from_another_expert_is_left_out_of_its_task_s_row(
+        tmp_path: Path, quick_spec, cache_dir: Path, ip_demos, monkeypatch) -> None:
+    """AP beside the default pass with the user's own demonstrations in one storage: the row
+    compares its methods on the bank's expert, and names the study it left out; with no bank
+    expert of the task to decide, the row keeps both and says that it mixes them."""
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    demos = ip_demos.save(tmp_path / "mine.npz")
+    for name, demos_file in (("ip-ap", None), ("ip-ap-mine", demos)):
+        create_study(name, quick_spec(budget=256), storage_url=url, cache_dir=cache_dir, demos_file=demos_file)
+        run_worker(name, url, n_trials=1, cache_dir=cache_dir)
+    out = collect(url)
+    cell = out.results[("InvertedPendulum-v5", "ap")]
+    assert cell.study == "ip-ap" and cell.trials == 1 and "ip-ap-mine" not in out.studies
+    left_out = [p for p in out.problems if p.startswith("study ip-ap-mine: learned from the demonstrations ")]
+    assert len(left_out) == 1 and "not InvertedPendulum-v5's bank ppo expert e2f4b253825f" in left_out[0]
+    monkeypatch.setenv("ACPSTUDY_EXPERT_BANK", str(tmp_path / "empty-bank"))
+    out = collect(url)
+    assert out.results[("InvertedPendulum-v5", "ap")].trials == 2 and "ip-ap-mine" in out.studies
+    assert any(p.startswith("InvertedPendulum-v5: its studies learned from 2 experts (demonstrations ")
+               and p.endswith("; ppo expert e2f4b253825f); its row mixes them") for p in out.problems)
