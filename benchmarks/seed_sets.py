@@ -17,7 +17,7 @@ picked from a search) and over the pairs of searches' best trials (picked as the
 on the seeds shown, so the chosen mean is a minimum: its ratio shows what picking adds).
 
     .venv/bin/python benchmarks/seed_sets.py --storage sqlite:///benchmarks/results/reproduction/studies.db \\
-        --out benchmarks/results/reproduction/seed_sets.md
+        --out benchmarks/results/reproduction/seed_sets.md --figure benchmarks/results/reproduction/figures/seed-sets
 """
 
 from __future__ import annotations
@@ -114,10 +114,37 @@ def table(found: list[Pair]) -> str:
     return "\n".join([*lines, "", *summary])
 
 
+def figure(found: list[Pair], out: Path) -> None:
+    """Each pair as a point (chosen, fresh), log-log, default passes and searches' bests apart;
+    on the diagonal the fresh seeds need as many steps as the chosen ones."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.6, 5.0), dpi=150)
+    for searched, colour, label in ((False, "tab:blue", "default pass"), (True, "tab:orange", "search's best")):
+        pts = [p for p in found if p.searched is searched]
+        ax.scatter([p.mean(p.chosen) / 1000 for p in pts], [p.mean(p.fresh) / 1000 for p in pts], s=30,
+                   color=colour, label=f"{label} ({len(pts)})")
+    ends = [v / 1000 for p in found for v in (p.mean(p.chosen), p.mean(p.fresh))] or [1.0]
+    lo, hi = min(ends) / 1.5, max(ends) * 1.5
+    ax.plot([lo, hi], [lo, hi], color="grey", lw=1, ls="--", label="fresh = chosen")
+    ax.set(xscale="log", yscale="log", xlim=(lo, hi), ylim=(lo, hi),
+           xlabel="mean n_tot on the chosen seeds (k steps)", ylabel="mean n_tot on fresh seeds (k steps)",
+           title="One configuration, two seed sets")
+    ax.legend(fontsize=8)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out.with_suffix(".png"))
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--storage", required=True, help="the Table I storage (sqlite:///... or postgresql://...)")
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--figure", type=Path, help="also draw fresh against chosen, one point per pair (PNG)")
     args = p.parse_args(argv)
     found, problems = pairs(args.storage)
     source = (f"Read from `{args.storage}` by `benchmarks/seed_sets.py` at git "
@@ -129,6 +156,8 @@ def main(argv: list[str] | None = None) -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
     print(text)
+    if args.figure is not None:
+        figure(found, args.figure)
 
 
 if __name__ == "__main__":

@@ -46,7 +46,8 @@ def test_each_re_evaluation_is_set_beside_its_trial_and_a_second_configuration_m
         (pair,), _ = seed_sets.pairs(url)
         assert pair.searched is (lr == other)
     out = tmp_path / "seed_sets.md"
-    seed_sets.main(["--storage", url, "--out", str(out)])
+    seed_sets.main(["--storage", url, "--out", str(out), "--figure", str(tmp_path / "seed-sets")])
+    assert (tmp_path / "seed-sets.png").stat().st_size > 0
     text = out.read_text()
     assert "| InvertedPendulum | np | ip-np t0 (search) |" in text
     assert "* searches' best trials (1): fresh / chosen median" in text and "* default passes" not in text
