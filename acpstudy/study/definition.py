@@ -10,7 +10,7 @@ The paper's Fig. 3 sweeps are presets here (:data:`SWEEPS`).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -121,7 +121,7 @@ def study_spec(
     base = int(settings.get("seed_base", 0))
     seeds = tuple(seeds_value) if isinstance(seeds_value, list) else tuple(range(base, base + int(seeds_value)))
     expert = dict(settings.get("expert") or {})
-    for key in ("seed", "budget"):
+    for key in (f.name for f in fields(ExpertConfig)):  # the study's expert is made by them
         if f"expert.{key}" in fixed:
             expert[key] = fixed.pop(f"expert.{key}")
     return StudySpec(

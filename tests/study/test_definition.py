@@ -36,3 +36,17 @@ def test_bad_settings_are_config_errors(tmp_path: Path) -> None:
         read_config(tmp_path / "bad.yaml")
     with pytest.raises(ConfigError, match="name no task"):
         study_spec({})
+
+
+def test_every_expert_setting_makes_the_study_s_expert() -> None:
+    """``--set expert.algo=ppo`` (any ExpertConfig field, not only seed and budget) decides the
+    expert the study builds or takes from the bank, as it does for ``acpstudy run``; before, the
+    study trained the task's own algorithm while its trials recorded expert.algo=ppo."""
+    from acpstudy.experts import ExpertConfig
+
+    fix = {"expert.algo": "ppo", "expert.fraction": 0.6, "expert.window": 0.2, "expert.seed": 3, "n_exp": 300}
+    spec = study_spec({"task": "Walker2d-v5", "method": "ap", "fix": fix})
+    assert spec.expert_config == ExpertConfig(algo="ppo", fraction=0.6, window=0.2, seed=3)
+    assert spec.space.fixed == fix  # and the trials record them
+    with pytest.raises(ConfigError, match="expert"):
+        study_spec({"task": "Walker2d-v5", "fix": {"expert.algo": "dqn"}})
