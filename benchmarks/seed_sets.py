@@ -27,7 +27,6 @@ import json
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import optuna
 from optuna.trial import TrialState
@@ -150,7 +149,7 @@ def main(argv: list[str] | None = None) -> None:
     source = (f"Read from `{args.storage}` by `benchmarks/seed_sets.py` at git "
               f"{collect_provenance().git_revision}; each trial's configuration, seeds, versions and "
               "revision are in the storage.")
-    notes: list[Any] = [f"* {line}" for line in problems]
+    notes = [f"* {line}" for line in problems]
     text = "\n".join([__doc__.split("\n\n    .venv")[0], "", table(found), "", *notes,
                       *([""] if notes else []), source]) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)

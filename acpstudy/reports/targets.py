@@ -75,11 +75,16 @@ def expert_identity(attrs: dict[str, Any]) -> str | None:
 
 
 def _bank_identity(task: str) -> str | None:
-    """:func:`expert_identity` of the bank's expert of ``task`` (``acpstudy experts``), if it has one."""
+    """:func:`expert_identity` of the bank's expert of ``task`` (``acpstudy experts``), if there is a
+    bank (``$ACPSTUDY_EXPERT_BANK=none``: none) and it has one."""
+    from ..errors import ExpertError
     from ..experts.bank import bank_entries
 
-    info = next((e.info for e in bank_entries() if e.task == task), None)
-    return None if info is None else f"{info.algo} expert {info.file_sha256[:12]}"
+    try:
+        info = next((e.info for e in bank_entries() if e.task == task), None)
+    except ExpertError:
+        return None
+    return None if info is None else f"{info.algo} expert {(info.file_sha256 or '')[:12]}"
 
 
 def one_expert_per_task(specs: dict[str, StudyInfo], problems: list[str]) -> dict[str, StudyInfo]:

@@ -119,8 +119,9 @@ def test_a_study_that_learned_from_another_expert_is_left_out_of_its_task_s_row(
     assert cell.study == "ip-ap" and cell.trials == 1 and "ip-ap-mine" not in out.studies
     left_out = [p for p in out.problems if p.startswith("study ip-ap-mine: learned from the demonstrations ")]
     assert len(left_out) == 1 and "not InvertedPendulum-v5's bank ppo expert e2f4b253825f" in left_out[0]
-    monkeypatch.setenv("ACPSTUDY_EXPERT_BANK", str(tmp_path / "empty-bank"))
-    out = collect(url)
-    assert out.results[("InvertedPendulum-v5", "ap")].trials == 2 and "ip-ap-mine" in out.studies
-    assert any(p.startswith("InvertedPendulum-v5: its studies learned from 2 experts (demonstrations ")
-               and p.endswith("; ppo expert e2f4b253825f); its row mixes them") for p in out.problems)
+    for bank in (str(tmp_path / "empty-bank"), "none"):
+        monkeypatch.setenv("ACPSTUDY_EXPERT_BANK", bank)
+        out = collect(url)
+        assert out.results[("InvertedPendulum-v5", "ap")].trials == 2 and "ip-ap-mine" in out.studies
+        assert any(p.startswith("InvertedPendulum-v5: its studies learned from 2 experts (demonstrations ")
+                   and p.endswith("; ppo expert e2f4b253825f); its row mixes them") for p in out.problems)
