@@ -78,15 +78,16 @@ def pairs(storage_url: str) -> tuple[list[Pair], list[str]]:
             continue
         done = optuna.load_study(study_name=name, storage=storage).get_trials(
             deepcopy=False, states=(TrialState.COMPLETE,))
-        chosen_study = optuna.load_study(study_name=source, storage=storage)
-        chosen = [t for t in chosen_study.get_trials(deepcopy=False) if t.number == int(number)]
-        if not done or not chosen or not _seeds(chosen[0]) or not _seeds(done[0]):
+        trials = optuna.load_study(study_name=source, storage=storage).get_trials(deepcopy=False)
+        chosen = next((_seeds(t) for t in trials if t.number == int(number)), ())
+        fresh = _seeds(done[0]) if done else ()
+        if not chosen or not fresh:
             problems.append(f"study {name}: no finished re-evaluation of {source} trial {number} yet")
             continue
-        finished = chosen_study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.PRUNED))
-        configurations = {json.dumps(t.params, sort_keys=True) for t in finished}  # what the sampler chose
+        configurations = {json.dumps(t.params, sort_keys=True) for t in trials  # what the sampler chose
+                          if t.state in (TrialState.COMPLETE, TrialState.PRUNED)}
         out.append(Pair(task=task_name(spec.task), method=spec.method, study=source, trial=int(number),
-                        searched=len(configurations) > 1, chosen=_seeds(chosen[0]), fresh=_seeds(done[0])))
+                        searched=len(configurations) > 1, chosen=chosen, fresh=fresh))
     return out, problems
 
 

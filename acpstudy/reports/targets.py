@@ -68,7 +68,7 @@ def expert_identity(attrs: dict[str, Any]) -> str | None:
     expert, demos = attrs.get(EXPERT_ATTR), attrs.get(DEMOS_ATTR)
     if isinstance(expert, dict) and isinstance(expert.get("info"), dict):
         info = expert["info"]
-        return f"{info.get('algo') or '?'} expert {str(info.get('file_sha256') or expert.get('artifact_id'))[:12]}"
+        return _expert_label(info.get("algo"), info.get("file_sha256") or expert.get("artifact_id"))
     if isinstance(demos, dict):
         return f"demonstrations {demos.get('source') or demos.get('file')}"
     return None
@@ -84,7 +84,11 @@ def _bank_identity(task: str) -> str | None:
         info = next((e.info for e in bank_entries() if e.task == task), None)
     except ExpertError:
         return None
-    return None if info is None else f"{info.algo} expert {(info.file_sha256 or '')[:12]}"
+    return None if info is None else _expert_label(info.algo, info.file_sha256)
+
+
+def _expert_label(algo: str | None, sha256: str | None) -> str:
+    return f"{algo or '?'} expert {str(sha256 or '')[:12]}"
 
 
 def one_expert_per_task(specs: dict[str, StudyInfo], problems: list[str]) -> dict[str, StudyInfo]:
