@@ -208,7 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the re-evaluation workers' mid-seed checkpoints, so that a stopped seed resumes where it "
                      "was (default: checkpoints/ in the artifact folder each study recorded)")
     exp.add_argument("--paper-tasks", action="store_true",
-                     help="a Table I row for each of the paper's 15 tasks, in its order, even without studies")
+                     help="a Table I row for each of the paper's 15 tasks (with --task, each of those among them), "
+                     "in its order, even without studies")
     exp.add_argument("--no-dashboard", action="store_true", help="do not write the note and figures into the studies")
     exp.set_defaults(handler=_cmd_export)
 

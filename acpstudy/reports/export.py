@@ -70,9 +70,11 @@ def export(
     paper_tasks: bool = False,
     checkpoints: str | None = None,
 ) -> ExportReport:
-    """``paper_tasks``: Table I gets a row for each of the paper's 15 tasks, in its order, studies or not.
+    """``paper_tasks``: Table I gets a row for each of the paper's 15 tasks (with ``tasks``, each of them
+    among those), in its order, studies or not.
     ``checkpoints``: the re-evaluation workers' mid-seed checkpoints (see :func:`reevaluate`)."""
     formats = tuple(formats)
+    tasks = None if tasks is None else tuple(tasks)
     unknown = [f for f in formats if f not in FORMATS]
     if unknown:
         raise DataError(f"unknown export format {unknown[0]!r}; choose from {', '.join(FORMATS)}")
@@ -85,7 +87,9 @@ def export(
     collection = collect(storage_url, tasks=tasks)
     if not collection.studies:
         raise DataError(collection.problems[0] if collection.problems else "no acpstudy studies to export")
-    table = table_one(collection, tasks=PAPER_TASKS if paper_tasks else None)
+    # with --task as well: only the paper's tasks among those asked for, still in the paper's order
+    rows = [t for t in PAPER_TASKS if tasks is None or t in tasks] if paper_tasks else None
+    table = table_one(collection, tasks=rows)
     problems = list(dict.fromkeys([*problems, *table.problems]))
     report = ExportReport(table=table, collection=collection, problems=problems)
     for fmt in formats:

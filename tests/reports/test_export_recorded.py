@@ -30,9 +30,8 @@ def _record(n_exp: int, n_rol: int, n_fro: int, n_fine: int) -> TrialRecord:
     return TrialRecord(tuple(seeds), curves, wall_seconds=3.0, value_rule=VALUE_RULE)
 
 
-@pytest.mark.slow  # about 10 s here: the figures are drawn
-@pytest.mark.integration
-def test_table_one_from_recorded_trials(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def _storage(tmp_path: Path) -> str:
+    """InvertedPendulum's four methods, one recorded trial each, in a real SQLite file."""
     url = f"sqlite:///{tmp_path / 's.db'}"
     task = get_task("InvertedPendulum-v5")
     for method, *steps in RUNS:
@@ -44,6 +43,13 @@ def test_table_one_from_recorded_trials(tmp_path: Path, capsys: pytest.CaptureFi
         study.add_trial(optuna.create_trial(value=record.mean("n_tot"),
                                             user_attrs={"params": {}, "seeds": [1000, 1001, 1002],
                                                         **record.user_attrs()}))
+    return url
+
+
+@pytest.mark.slow  # about 10 s here: the figures are drawn
+@pytest.mark.integration
+def test_table_one_from_recorded_trials(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    url = _storage(tmp_path)
     out = tmp_path / "report"
     assert main(["export", "--storage", url, "--out", str(out), "--no-reeval", "--no-dashboard"]) == 0
     capsys.readouterr()
@@ -58,3 +64,22 @@ def test_table_one_from_recorded_trials(tmp_path: Path, capsys: pytest.CaptureFi
     csv = (out / "table1.csv").read_text()
     assert csv.splitlines()[0].startswith("env,np_n_tot,") and "InvertedPendulum" in csv
     assert (out / "figures" / "curves-invertedpendulum.png").is_file()
+
+
+@pytest.mark.slow  # about 20 s here: two exports draw their figures
+@pytest.mark.integration
+def test_paper_tasks_with_a_task_keeps_only_that_task_s_row(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """``--paper-tasks`` gives the paper's 15 rows in its order, studies or not; with ``--task`` only
+    the paper's tasks among those asked for (it gave all 15 rows, 14 of them empty)."""
+    url = _storage(tmp_path)
+    envs = {}
+    for name, extra in (("all", []), ("one", ["--task", "InvertedPendulum-v5"])):
+        out = tmp_path / name
+        assert main(["export", "--storage", url, "--out", str(out), "--no-reeval", "--no-dashboard",
+                     "--format", "csv", "--paper-tasks", *extra]) == 0
+        rows = [line.split(",")[0] for line in (out / "table1.csv").read_text().splitlines()[1:]]
+        envs[name] = [r for r in rows if not r.startswith("average_")]
+    capsys.readouterr()
+    assert len(envs["all"]) == 15 and envs["all"][0] == "Walker2d" and "InvertedPendulum" in envs["all"]
+    assert envs["one"] == ["InvertedPendulum"]
