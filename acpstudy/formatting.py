@@ -61,7 +61,8 @@ def format_result(r: PipelineResult) -> str:
     if r.critic_targets is not None:
         ev = r.critic_heldout_ev
         returns += (
-            f"\ncritic: {r.critic_targets['kept']:,} of {r.n_rol:,} rollout steps as targets, explained "
+            f"\ncritic: {r.critic_targets['kept']:,} of {r.n_rol:,} rollout steps as targets "
+            f"({r.critic_targets['episodes']:,} episode(s)), explained "
             f"variance on held-out episodes {'-' if ev is None else f'{ev:.2f}'}"
         )
     for kind, report in (r.auto or {}).items():

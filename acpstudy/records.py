@@ -63,6 +63,9 @@ class SeedResult:
     critic_heldout_ev: float | None = None  #: ACP: the pretrained critic's explained variance on held-out episodes
     #: ACP: rollout states that were the critic's targets (0: the critic stayed untrained; None: not recorded)
     critic_targets: int | None = None
+    #: ACP: the rollout episodes those targets came from; the held-out set is whole episodes, or with
+    #: one episode its last part in time (None: not recorded, before the twenty-sixth session)
+    critic_episodes: int | None = None
     resumed_at: tuple[int, ...] = ()  #: fine-tuning steps of the checkpoints the seed resumed from
 
     def __post_init__(self) -> None:
@@ -89,6 +92,7 @@ class SeedResult:
             "wall_seconds": dict(self.wall_seconds),
             "critic_heldout_ev": self.critic_heldout_ev,
             **({} if self.critic_targets is None else {"critic_targets": self.critic_targets}),
+            **({} if self.critic_episodes is None else {"critic_episodes": self.critic_episodes}),
             **({"resumed_at": list(self.resumed_at)} if self.resumed_at else {}),
         }
 
@@ -113,6 +117,7 @@ class SeedResult:
             wall_seconds={str(k): _count(wall, k) for k in wall},
             critic_heldout_ev=None if d.get("critic_heldout_ev") is None else float(_count(d, "critic_heldout_ev")),
             critic_targets=None if d.get("critic_targets") is None else int(_count(d, "critic_targets")),
+            critic_episodes=None if d.get("critic_episodes") is None else int(_count(d, "critic_episodes")),
             resumed_at=tuple(int(s) for s in d.get("resumed_at") or ()),
         )
 

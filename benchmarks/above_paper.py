@@ -10,7 +10,9 @@ evaluation curves) and the shipped experts, and sets beside ACP's n_tot and the 
 * how far fine-tuning got, normalised (R - R_trivial) / (G_tar - R_trivial) with the expert
   window's R_trivial (1.0 = G_tar), mean over seeds: BC's step-0 return, the best evaluation of
   each seed's curve, the last evaluation;
-* the critic's held-out explained variance (mean over seeds);
+* the critic's held-out explained variance (mean over seeds), and where the seeds recorded it (from
+  the twenty-sixth session on) the rollout episodes its targets came from (with one episode the
+  held-out set is that episode's last part in time, not another episode);
 * a kind, by a fixed rule on those numbers (first that applies):
   ``at most the paper's``; ``BC at G_tar`` (step 0 at 0.95 or more on average: n_tot is then
   n_exp + n_rol + the first evaluations, and every rollout step is overhead);
@@ -74,6 +76,7 @@ class Row:
     ev: float | None
     untrained: str | None = None  #: why the critic had no targets (a blank EV), from the records
     algo: str = ""  #: the expert's algorithm ("" where the bank has no expert of the task)
+    episodes: tuple[int, ...] = ()  #: the critic targets' rollout episodes, per seed that recorded them
 
     @property
     def kind(self) -> str:
@@ -115,6 +118,7 @@ def row_of(result: MethodResult, trivial: float | None, expert: str, algo: str =
         ev=_mean([s.critic_heldout_ev for s in result.per_seed]),
         untrained=untrained_critic(result),
         algo=algo,
+        episodes=tuple(s.critic_episodes for s in result.per_seed if s.critic_episodes is not None),
     )
 
 
@@ -148,6 +152,14 @@ def _f(v: float | None, fmt: str = ".2f") -> str:
     return "" if v is None else format(v, fmt)
 
 
+def _episodes(r: Row) -> str:
+    """`` (1 ep.)``, `` (1-4 ep.)`` over the seeds that recorded it, else nothing."""
+    if not r.episodes:
+        return ""
+    low, high = min(r.episodes), max(r.episodes)
+    return f" ({low} ep.)" if low == high else f" ({low}-{high} ep.)"
+
+
 def table(rows: list[Row], missing: list[str]) -> str:
     lines = ["| task | ACP n_tot | paper | G_tar rule | expert (recheck) | BC step 0 | best | final "
              "| critic EV | kind |",
@@ -155,7 +167,8 @@ def table(rows: list[Row], missing: list[str]) -> str:
     for r in rows:
         n = f"{r.n_tot / 1000:.1f}" + ("" if r.reached == r.seeds else f" ({r.reached}/{r.seeds})")
         lines.append(f"| {r.task} | {n} | {_f(None if r.paper is None else r.paper / 1000, '.1f')} | {r.rule} "
-                     f"| {r.expert} | {_f(r.start)} | {_f(r.best)} | {_f(r.final)} | {_f(r.ev)} | {r.kind} |")
+                     f"| {r.expert} | {_f(r.start)} | {_f(r.best)} | {_f(r.final)} | {_f(r.ev)}{_episodes(r)} "
+                     f"| {r.kind} |")
     lines += [f"| {name} | n/a | | | | | | | | no ACP trial |" for name in missing]
     kinds: dict[str, list[str]] = {}
     for r in rows:

@@ -33,3 +33,15 @@ def test_no_count_by_algorithm_without_experts():
     assert "By the expert's algorithm" not in text
     assert "* **at most the paper's** (1): Reacher" in text
     assert "| Ant | n/a |" in text
+
+
+def test_the_critic_s_episodes_beside_its_explained_variance():
+    """One rollout episode means the critic's held-out set is that episode's own tail: the table
+    says so beside the EV; seeds that recorded nothing (before the field existed) show only the EV."""
+    import dataclasses
+
+    rows = [dataclasses.replace(_row("Walker2d", "ppo", 0, best=0.5), episodes=(1, 1, 1)),
+            dataclasses.replace(_row("Hopper", "tqc", 0, best=0.5), episodes=(1, 4)), _row("Ant", "td3", 0, best=0.5)]
+    lines = {line.split(" |")[0]: line for line in above_paper.table(rows, missing=[]).splitlines()}
+    assert "| 0.50 (1 ep.) | misses far below |" in lines["| Walker2d"]
+    assert "| 0.50 (1-4 ep.) |" in lines["| Hopper"] and "| 0.50 | misses far below |" in lines["| Ant"]

@@ -237,6 +237,12 @@ def test_the_seed_record_keeps_the_critics_held_out_fit() -> None:
     assert SeedResult.from_dict(kept.to_dict()) == kept and kept.to_dict()["critic_targets"] == 0
     ap = seed_result(_result(400, True), 10_000)
     assert ap.critic_targets is None and "critic_targets" not in ap.to_dict()  # old records read as before
+    # and the episodes the targets came from: with one, the held-out set is its own last part in time
+    one = dataclasses.replace(untrained, critic_targets={**targets, "kept": 600, "episodes": 1}, critic=fit)
+    single = seed_result(one, 10_000)
+    assert (single.critic_targets, single.critic_episodes) == (600, 1)
+    assert SeedResult.from_dict(single.to_dict()) == single and single.to_dict()["critic_episodes"] == 1
+    assert ap.critic_episodes is None and "critic_episodes" not in ap.to_dict()
 
 
 def test_a_retried_trial_keeps_the_seeds_its_failed_run_finished(ip_task: TaskSpec, ip_expert: Expert,

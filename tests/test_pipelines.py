@@ -17,6 +17,7 @@ from acpstudy.data import Trajectories
 from acpstudy.demonstrations import collect_demonstrations
 from acpstudy.errors import ConfigError, DataError, TaskError
 from acpstudy.experts import Expert, ExpertConfig
+from acpstudy.objectives.objective import seed_result
 from acpstudy.pipelines import Method, PipelineConfig, run_pipeline
 from acpstudy.policies import ResidualActorCriticPolicy, policy_spec
 from acpstudy.seeding import stage_seed, stage_seeds
@@ -42,6 +43,10 @@ def test_step_accounting(method: str, ip_task: TaskSpec, ip_expert: Expert, cach
     assert set(d["config"]["guard"]) >= {"target_kl", "lr_warmup", "actor_lr_scale", "actor_frozen_updates",
                                          "normalize_advantage", "log_std_trainable"}
     assert ("critic_heldout_ev" in d) and ((d["critic_targets"] is not None) == (method == "acp"))
+    if method == "acp":  # the seed's record (objectives.seed_result) takes the episodes from here
+        episodes, kept = d["critic_targets"]["episodes"], d["critic_targets"]["kept"]
+        assert episodes <= kept and (episodes == 0) == (kept == 0)
+        assert seed_result(r, 96).critic_episodes == d["critic_targets"]["episodes"]
     assert r.n_fine + r.n_fro == 0 or d["early_updates"][0]["steps"] == 32  # one PPO rollout: 32 steps
 
 

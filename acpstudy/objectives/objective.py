@@ -167,6 +167,7 @@ def seed_result(r: PipelineResult, budget: int, shortfall: Shortfall | None = No
         wall_seconds={k: round(v, 3) for k, v in r.wall_seconds.items()},
         critic_heldout_ev=None if (ev := r.critic_heldout_ev) is None else round(ev, 4),
         critic_targets=None if r.critic_targets is None else int(r.critic_targets["kept"]),
+        critic_episodes=None if r.critic_targets is None else int(r.critic_targets["episodes"]),
         resumed_at=r.resumed_at,
     )
 
