@@ -199,14 +199,27 @@ def _cmd_list(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
+        keys = ["trials", "finished", "running", "waiting", "failed"]
         print(
             format_table(
-                ["study", "task", "method", "purpose", "trials"],
-                [[r["name"], r["task"], r["method"], r["purpose"], r["trials"]] for r in rows],
-                align="llllr",
+                ["study", "task", "method", "purpose", *keys],
+                [[r["name"], r["task"], r["method"], r["purpose"], *(r[k] for k in keys)] for r in rows],
+                align="llll" + "r" * len(keys),
             )
         )
+        print("".join(_idle_retries(rows, args.storage)), end="")
     return 0
+
+
+def _idle_retries(rows: list[dict[str, Any]], storage: str | None) -> list[str]:
+    """A line per study whose waiting trials no worker runs now, with the command that runs them
+    (a worker stops at the study's finished count it is given, so finished + waiting)."""
+    from ..storage import redact
+
+    url = redact(storage or "sqlite:///acpstudy.db")
+    return [f"{r['name']}: {r['waiting']} waiting trial(s), no worker running; to run them: acpstudy worker "
+            f"--storage {url} --study {r['name']} --n-trials {r['finished'] + r['waiting']}\n"
+            for r in rows if r["waiting"] and not r["running"]]
 
 
 def _cmd_worker(args: argparse.Namespace) -> int:

@@ -114,19 +114,26 @@ def study_status(study_name: str, storage_url: str | None = None) -> StudyStatus
 
 
 def list_studies(storage_url: str | None = None) -> list[dict[str, Any]]:
-    """Each study's name, task, method, purpose and trial count (counted, not loaded)."""
+    """Each study's name, task, method, purpose, trial count and count per state (counted, not
+    loaded): ``finished`` (COMPLETE or PRUNED), ``running``, ``waiting`` (retries and enqueued
+    trials a worker has yet to take) and ``failed``."""
     storage = open_storage(storage_url, heartbeat=False, create=False, write=False)
     out = []
     for s in storage.get_all_studies():
         spec = s.user_attrs.get(SPEC_ATTR, {})
         study = optuna.load_study(study_name=s.study_name, storage=storage)
+        counts = trial_counts(study)
         out.append(
             {
                 "name": s.study_name,
                 "task": spec.get("task"),
                 "method": spec.get("method"),
                 "purpose": spec.get("purpose"),
-                "trials": sum(trial_counts(study).values()),
+                "trials": sum(counts.values()),
+                "finished": counts[TrialState.COMPLETE] + counts[TrialState.PRUNED],
+                "running": counts[TrialState.RUNNING],
+                "waiting": counts[TrialState.WAITING],
+                "failed": counts[TrialState.FAIL],
             }
         )
     return out

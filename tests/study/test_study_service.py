@@ -124,6 +124,32 @@ def test_existing_study_of_another_method_via_cli(capsys: pytest.CaptureFixture[
     assert [s["method"] for s in json.loads(capsys.readouterr().out)] == ["np"]
 
 
+def test_list_counts_trials_by_state_and_names_waiting_ones_nobody_runs(capsys: pytest.CaptureFixture[str],
+                                                                        tmp_path: Path) -> None:
+    """A retry or an enqueued trial waits until a worker of its study runs; ``study list`` says which
+    studies hold such trials with no worker on them, and the command that runs them."""
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    for name in ("idle", "busy"):
+        assert main(["study", "create", "--study", name, "--task", "InvertedPendulum-v5", "--method", "np",
+                     "--storage", url, "--defer-expert", "--no-default-trial"]) == 0
+        study = optuna.load_study(study_name=name, storage=url)
+        study.add_trial(optuna.create_trial(value=1.0, params={}, distributions={}))
+        study.enqueue_trial({})
+    optuna.load_study(study_name="busy", storage=url).ask()  # takes the waiting trial: RUNNING
+    capsys.readouterr()
+    assert main(["study", "list", "--storage", url, "--json"]) == 0
+    rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
+    assert [rows["idle"][k] for k in ("trials", "finished", "running", "waiting", "failed")] == [2, 1, 0, 1, 0]
+    assert [rows["busy"][k] for k in ("trials", "running", "waiting")] == [2, 1, 0]
+    assert main(["study", "list", "--storage", url]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split() == ["study", "task", "method", "purpose", "trials", "finished", "running", "waiting",
+                              "failed"]
+    hints = [line for line in out if "waiting trial" in line]
+    assert hints == [f"idle: 1 waiting trial(s), no worker running; to run them: acpstudy worker --storage {url} "
+                     "--study idle --n-trials 2"]
+
+
 def test_config_file_and_status(capsys: pytest.CaptureFixture[str], tmp_path: Path, cache_dir: Path,
                                 ip_expert) -> None:
     url = f"sqlite:///{tmp_path / 's.db'}"
