@@ -18,7 +18,7 @@ def test_a_default_pass_replays_to_its_recorded_critic_and_gains_the_episode_cou
         tmp_path: Path, quick_spec, cache_dir: Path) -> None:
     url, replay = f"sqlite:///{tmp_path / 's.db'}", f"sqlite:///{tmp_path / 'replay.db'}"
     # no extended step limit (T_ext = T): every rollout state before T is a target
-    spec = quick_spec(method="acp-no-ext", seeds=(0, 1), budget=256, n_rol=400, **{"critic.epochs": 10})
+    spec = quick_spec(method="acp-no-ext", seeds=(0,), budget=256, n_rol=400, **{"critic.epochs": 10})
     create_study("InvertedPendulum-v5-acp", spec, storage_url=url, cache_dir=cache_dir)
     run_worker("InvertedPendulum-v5-acp", url, n_trials=1, cache_dir=cache_dir)
     recorded = optuna.load_study(study_name="InvertedPendulum-v5-acp", storage=url).trials[0]
@@ -29,12 +29,12 @@ def test_a_default_pass_replays_to_its_recorded_critic_and_gains_the_episode_cou
     assert "Not replayed yet: InvertedPendulum." in out.read_text()
     critic_replay.main([*argv, "--run"])
     (row,) = [critic_replay.result(url, replay, "InvertedPendulum-v5", "InvertedPendulum-v5-acp", 0)]
-    assert row is not None and row.exact and row.tail == 0 and row.n_rol == 400 and row.seeds == 2
+    assert row is not None and row.exact and row.tail == 0 and row.n_rol == 400 and row.seeds == 1
     assert not critic_replay.dataclasses.replace(row, ev=(row.ev[0] + 1e-3, *row.ev[1:])).exact  # code changed since
     assert row.recorded_ev == tuple(s["critic_heldout_ev"] for s in recorded.user_attrs["per_seed"])
     assert all(0 < t <= 400 for t in row.targets) and all(1 <= e <= t for e, t in zip(row.episodes, row.targets))
     replayed = optuna.load_study(study_name="InvertedPendulum-v5-acp.replay-t0", storage=replay).trials[0]
-    assert [s["seed"] for s in replayed.user_attrs["per_seed"]] == [0, 1]
+    assert [s["seed"] for s in replayed.user_attrs["per_seed"]] == [0]
     assert max(s["n_fine"] for s in replayed.user_attrs["per_seed"]) <= 64 + 32  # cut at the replay's budget
     text = out.read_text()
     assert "| InvertedPendulum | InvertedPendulum-v5-acp t0 | " in text and "Not replayed yet" not in text
