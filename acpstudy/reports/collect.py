@@ -175,22 +175,25 @@ def reported_studies(summaries: Iterable[Any], problems: list[str], *, tasks: It
     superseded, readable, at their task's one G_tar and on its one expert; the others are named in
     ``problems``."""
     specs: dict[str, StudyInfo] = {}
+    wanted, present = (None if tasks is None else set(tasks)), set()
     for s in summaries:
         raw = s.user_attrs.get(SPEC_ATTR)
-        if raw is None or superseded(s, problems):
-            continue  # a study of someone else's (not ours to report), or one superseded
+        if raw is None:
+            continue  # a study of someone else's (not ours to report)
+        task = raw.get("task") if isinstance(raw, dict) else None
+        if wanted is not None and task not in wanted:
+            present.add(str(task))  # another task's study: not read, nor named in the problems
+            continue
+        if superseded(s, problems):
+            continue
         try:
             specs[s.study_name] = dataclasses.replace(StudyInfo.read(raw, s.user_attrs.get("acpstudy.task")),
                                                       expert=expert_identity(s.user_attrs))
         except (ConfigError, KeyError, TypeError, ValueError) as exc:
             problems.append(f"study {s.study_name}: unreadable {SPEC_ATTR} attribute ({exc}); skipped")
-    if tasks is not None:
-        wanted = set(tasks)
-        present = sorted({spec.task for spec in specs.values()})
-        specs = {name: spec for name, spec in specs.items() if spec.task in wanted}
-        if not specs:
-            problems.append(f"no studies of {', '.join(sorted(wanted))} in {storage} "
-                            f"(its tasks: {', '.join(present) or 'none'})")
+    if wanted is not None and not specs:
+        problems.append(f"no studies of {', '.join(sorted(wanted))} in {storage} "
+                        f"(its tasks: {', '.join(sorted(present)) or 'none'})")
     return one_expert_per_task(one_target_per_task(specs, problems), problems)
 
 

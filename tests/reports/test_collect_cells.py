@@ -67,6 +67,14 @@ def test_a_superseded_study_stays_in_the_storage_and_out_of_the_tables(tmp_path:
     assert cell.study == "ip-np" and cell.trials == 1 and "ip-np-old" not in out.studies
     assert "study ip-np-old: superseded (ran without the floor); left out of the tables" in out.problems
     assert len(optuna.load_study(study_name="ip-np-old", storage=url).trials) == 1  # nothing deleted
+    # asked for another task, the storage names none of InvertedPendulum's studies, only what is
+    # missing (export's one-line error; it was the superseded note of a task nobody asked for)
+    other = collect(url, tasks=["Hopper-v5"])
+    assert not other.studies and other.problems[0] == (f"no studies of Hopper-v5 in {other.storage} "
+                                                       "(its tasks: InvertedPendulum-v5)")
+    assert not [p for p in other.problems if "ip-np" in p]
+    assert "study ip-np-old: superseded (ran without the floor); left out of the tables" in collect(
+        url, tasks=["InvertedPendulum-v5"]).problems
 
 
 def test_a_shortfall_study_s_misses_count_at_their_budget_in_the_tables(tmp_path: Path, quick_spec,
