@@ -60,7 +60,8 @@ class Replay:
 
     @property
     def exact(self) -> bool:
-        return all(a is not None and b is not None and abs(a - b) < 5e-5 for a, b in zip(self.recorded_ev, self.ev))
+        """Every seed's EV as recorded (to the four digits stored), or none on both (no targets)."""
+        return all(a == b if a is None or b is None else abs(a - b) < 5e-5 for a, b in zip(self.recorded_ev, self.ev))
 
 
 def replay_name(source: str, trial: int) -> str:

@@ -31,6 +31,8 @@ def test_a_default_pass_replays_to_its_recorded_critic_and_gains_the_episode_cou
     (row,) = [critic_replay.result(url, replay, "InvertedPendulum-v5", "InvertedPendulum-v5-acp", 0)]
     assert row is not None and row.exact and row.tail == 0 and row.n_rol == 400 and row.seeds == 1
     assert not critic_replay.dataclasses.replace(row, ev=(row.ev[0] + 1e-3, *row.ev[1:])).exact  # code changed since
+    assert not critic_replay.dataclasses.replace(row, ev=(None,)).exact
+    assert critic_replay.dataclasses.replace(row, ev=(None,), recorded_ev=(None,)).exact  # untrained both times
     assert row.recorded_ev == tuple(s["critic_heldout_ev"] for s in recorded.user_attrs["per_seed"])
     assert all(0 < t <= 400 for t in row.targets) and all(1 <= e <= t for e, t in zip(row.episodes, row.targets))
     replayed = optuna.load_study(study_name="InvertedPendulum-v5-acp.replay-t0", storage=replay).trials[0]
