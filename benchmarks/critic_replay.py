@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import statistics
 import subprocess
 import sys
 from collections.abc import Iterable
@@ -140,8 +141,21 @@ def table(rows: list[Replay]) -> str:
     one = [r.task for r in rows if any(e == 1 for e in r.episodes)]
     none = [r.task for r in rows if any(t == 0 for t in r.targets)]
     notes = [f"* One episode on some seed (held out: its own tail): {', '.join(one) or 'none'}.",
-             f"* No target on some seed (the critic stayed untrained): {', '.join(none) or 'none'}."]
+             f"* No target on some seed (the critic stayed untrained): {', '.join(none) or 'none'}.",
+             by_episodes(rows)]
     return "\n".join([*lines, "", *notes]) + "\n"
+
+
+def by_episodes(rows: list[Replay], few: int = 2) -> str:
+    """The held-out EV's median over the seeds whose targets came from ``few`` episodes or fewer,
+    and over those with more (seeds with an EV only)."""
+    pairs = [(e, v) for r in rows for e, v in zip(r.episodes, r.ev) if e and v is not None]
+    parts = []
+    for label, keep in ((f"1-{few} episodes", lambda e: e <= few), (f"more than {few}", lambda e: e > few)):
+        evs = [v for e, v in pairs if keep(e)]
+        parts.append(f"{label}: median {statistics.median(evs):.2f} over {len(evs)} seed(s)" if evs
+                     else f"{label}: no seed")
+    return "* The critic's held-out EV by its targets' episodes, " + "; ".join(parts) + "."
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -41,3 +41,17 @@ def test_a_default_pass_replays_to_its_recorded_critic_and_gains_the_episode_cou
     text = out.read_text()
     assert "| InvertedPendulum | InvertedPendulum-v5-acp t0 | " in text and "Not replayed yet" not in text
     assert "| yes |" in text
+
+
+def test_the_held_out_ev_is_summed_up_by_the_targets_episodes() -> None:
+    def row(episodes: tuple, ev: tuple) -> object:
+        return critic_replay.Replay(task="T", source="T-acp t0", n_rol=1000, tail=230, recorded_ev=ev, ev=ev,
+                                    targets=tuple(900 if e else 0 for e in episodes), episodes=episodes, reached=0,
+                                    seeds=len(episodes))
+
+    rows = [row((1, 2, 7), (-13.0, -3.0, 0.7)), row((0, 14), (None, 0.5))]
+    assert critic_replay.by_episodes(rows) == ("* The critic's held-out EV by its targets' episodes, 1-2 episodes: "
+                                               "median -8.00 over 2 seed(s); more than 2: median 0.60 over 2 seed(s).")
+    text = critic_replay.table(rows)
+    assert "| 900 / 900 / 900 | 1 / 2 / 7 | -13.00 / -3.00 / 0.70 | yes |" in text
+    assert "* No target on some seed (the critic stayed untrained): T." in text
