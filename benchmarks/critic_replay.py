@@ -28,7 +28,6 @@ import dataclasses
 import os
 import statistics
 import subprocess
-import sys
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,10 +100,13 @@ def plan(storage: str, replay: str, tasks: Iterable[str], budget: int = BUDGET) 
 
 def run(replay: str, name: str, cache_dir: Path | None = None) -> None:
     """The replay's one trial, by an ``acpstudy worker`` with torch on one thread (a no-op once done)."""
+    from acpstudy.storage import StorageOptions
+    from acpstudy.study.spawn import worker_command
+
     env = {**os.environ, "ACPSTUDY_TORCH_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    cache = ["--cache-dir", str(cache_dir)] if cache_dir is not None else []
-    subprocess.run([sys.executable, "-m", "acpstudy", "worker", "--study", name, "--storage", replay,
-                    "--n-trials", "1", *cache], env=env, check=True)
+    cmd = worker_command(name, replay, n_trials=1, cache_dir=cache_dir, artifacts=None, worker_index=0,
+                         options=StorageOptions())
+    subprocess.run(cmd, env=env, check=True)
 
 
 def _seeds(trial: optuna.trial.FrozenTrial, key: str) -> tuple:
