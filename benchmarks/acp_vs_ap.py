@@ -11,6 +11,9 @@ each task's reduction of ACP against AP what might explain it:
   (G_tar - R_trivial) with the expert window's R_trivial (1.0 = at G_tar);
 * the critic's fit: its explained variance on held-out rollout episodes (mean over seeds);
   "untrained" where n_rol <= T_ext - T, so that no rollout return was within tau of its value;
+  and the rollout episodes its targets came from (mean over the cell's seeds that recorded it;
+  where they predate the record, per seed from the replay of the task's ACP default pass,
+  ``benchmarks/critic_replay.py``, with ``--replay``, marked "†");
 * the expert's algorithm and normalised return (``acpstudy experts``; in brackets its recheck on 400 fresh
   episodes, ``acpstudy experts recheck``).
 
@@ -18,7 +21,8 @@ A reduction is the strict one where both methods reached G_tar on every seed, el
 one (every seed counted, a miss at its budget), marked "pen.".
 
     .venv/bin/python benchmarks/acp_vs_ap.py --table benchmarks/results/reproduction/table1.csv \\
-        --out benchmarks/results/reproduction/acp_vs_ap.md --figure benchmarks/results/reproduction/figures/acp-vs-ap
+        --out benchmarks/results/reproduction/acp_vs_ap.md --figure benchmarks/results/reproduction/figures/acp-vs-ap \\
+        --replay sqlite:///benchmarks/results/critic_replay/studies.db
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import csv
 from pathlib import Path
 
 import numpy as np
+from critic_replay import replayed_episodes  # this directory: the scripts run as benchmarks/<name>.py
 
 from acpstudy.evaluation import VectorEvaluator
 from acpstudy.experts import ExpertConfig
@@ -65,27 +70,42 @@ def expert_text(info: ExpertInfo | None) -> str:
     return f"{info.algo} {info.normalised:.2f}" + ("" if not rc else f" ({rc['normalised']:.2f})")
 
 
+def episodes_text(row: dict[str, str], replayed: tuple[str, tuple[int | None, ...]] | None) -> str:
+    """The critic's rollout episodes: the cell's seed mean where its seeds recorded them, else the
+    default pass's replay per seed, marked "†"."""
+    mean = _num(row, "acp_critic_episodes")
+    if mean is not None:
+        return f"{mean:.1f}".removesuffix(".0")
+    if replayed is None or not any(e is not None for e in replayed[1]):
+        return ""
+    return " / ".join("-" if e is None else str(e) for e in replayed[1]) + " †"
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--table", type=Path, required=True, help="table1.csv of acpstudy export --paper-tasks")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--figure", type=Path, help="also draw ACP's reduction against AP over the BC policy's "
                    "normalised step-0 return, one point per task (PNG and PDF)")
+    p.add_argument("--replay", help="the critic replays' storage (benchmarks/critic_replay.py): the episodes of "
+                   "cells whose seeds predate the record")
     args = p.parse_args()
     if not args.table.is_file():
         raise SystemExit(f"acp_vs_ap: no such table: {args.table}")
     rows = {r["env"]: r for r in csv.DictReader(args.table.open())}
     experts = {e.task: e for e in bank_entries(config=ExpertConfig())}
+    replayed = {} if args.replay is None else replayed_episodes(args.replay)
+    from_replay = False
     points: list[tuple[str, float, float, bool, bool]] = []  # task, AP step 0, reduction, ends early, strict
-    lines = ["| task | T | ends early | T_ext − T | AP step 0 | ACP step 0 | critic EV | expert (recheck) "
-             "| ACP vs AP |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| task | T | ends early | T_ext − T | AP step 0 | ACP step 0 | critic EV | critic episodes "
+             "| expert (recheck) | ACP vs AP |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for env_id in PAPER_TASKS:
         task = get_task(env_id)
         row = rows.get(task.name)
         entry = experts.get(env_id)
         if row is None or _num(row, "acp_n_tot_penalised") is None or _num(row, "ap_n_tot_penalised") is None:
-            lines.append(f"| {task.name} | {task.time_limit} | | | | | | | not run |")
+            lines.append(f"| {task.name} | {task.time_limit} | | | | | | | | not run |")
             continue
         info = entry.info if entry is not None else None
         trivial = None if info is None or not info.window else info.window.get("baseline")
@@ -110,12 +130,18 @@ def main() -> None:
         start, value = norm("ap_step0_return"), strict if both else _num(row, "penalised_reduction_vs_ap")
         if start and value is not None:
             points.append((task.name, float(start), value, bool(ends and ends > 0.5), both))
+        episodes = episodes_text(row, replayed.get(task.name))
+        from_replay = from_replay or episodes.endswith("†")
         lines.append(
             f"| {task.name} | {task.time_limit} | {'' if ends is None else f'{ends:.0%}'} | "
             f"{'' if t_ext is None else f'{t_ext - task.time_limit:,.0f}'} | {norm('ap_step0_return')} | "
             f"{norm('acp_step0_return')} | {'untrained' if untrained else '' if ev is None else f'{ev:.2f}'} | "
-            f"{expert_text(info)} | {red} |")
-    text = "\n".join([__doc__.split("\n\n")[0], "", *lines]) + "\n"
+            f"{episodes} | {expert_text(info)} | {red} |")
+    notes = [] if not from_replay else [
+        "", "† The cell's seeds predate the record of the episodes: per seed, those of the task's ACP default pass "
+        "replayed (`benchmarks/critic_replay.py`, `../critic_replay/`); a cell from a re-evaluation or a search "
+        "ran other seeds or settings."]
+    text = "\n".join([__doc__.split("\n\n")[0], "", *lines, *notes]) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
     print(text)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import re
 import statistics
 import subprocess
 from collections.abc import Iterable
@@ -126,6 +127,19 @@ def result(storage: str, replay: str, task: str, source: str, trial: int) -> Rep
                   recorded_ev=_seeds(recorded, "critic_heldout_ev"), ev=_seeds(done, "critic_heldout_ev"),
                   targets=_seeds(done, "critic_targets"), episodes=_seeds(done, "critic_episodes"),
                   reached=sum(bool(s["reached"]) for s in seeds), seeds=len(seeds))
+
+
+def replayed_episodes(replay: str) -> dict[str, tuple[str, tuple[int | None, ...]]]:
+    """Per task name, the run replayed (``"<study> t<N>"``) and its seeds' critic episodes, read
+    from the replays' storage alone; a task without a finished replay is absent."""
+    storage = open_storage(replay, heartbeat=False, create=False, write=False)
+    out = {}
+    for summary in storage.get_all_studies():
+        match = re.fullmatch(r"(.+)-acp\.replay-t(\d+)", summary.study_name)
+        done = None if match is None else best_trial(optuna.load_study(study_name=summary.study_name, storage=storage))
+        if match is not None and done is not None:
+            out[get_task(match[1]).name] = (f"{match[1]}-acp t{match[2]}", _seeds(done, "critic_episodes"))
+    return out
 
 
 def _list(xs: tuple, fmt: str = "") -> str:

@@ -12,6 +12,7 @@ from benchmark_scripts import load_script
 from acpstudy.study import create_study, run_worker
 
 critic_replay = load_script("critic_replay")
+acp_vs_ap = load_script("acp_vs_ap")  # imports its neighbour critic_replay, loaded above
 
 
 def test_a_default_pass_replays_to_its_recorded_critic_and_gains_the_episode_count(
@@ -38,6 +39,7 @@ def test_a_default_pass_replays_to_its_recorded_critic_and_gains_the_episode_cou
     replayed = optuna.load_study(study_name="InvertedPendulum-v5-acp.replay-t0", storage=replay).trials[0]
     assert [s["seed"] for s in replayed.user_attrs["per_seed"]] == [0]
     assert max(s["n_fine"] for s in replayed.user_attrs["per_seed"]) <= 64 + 32  # cut at the replay's budget
+    assert critic_replay.replayed_episodes(replay) == {"InvertedPendulum": ("InvertedPendulum-v5-acp t0", row.episodes)}
     text = out.read_text()
     assert "| InvertedPendulum | InvertedPendulum-v5-acp t0 | " in text and "Not replayed yet" not in text
     assert "| yes |" in text
@@ -55,3 +57,11 @@ def test_the_held_out_ev_is_summed_up_by_the_targets_episodes() -> None:
     text = critic_replay.table(rows)
     assert "| 900 / 900 / 900 | 1 / 2 / 7 | -13.00 / -3.00 / 0.70 | yes |" in text
     assert "* No target on some seed (the critic stayed untrained): T." in text
+
+
+def test_acp_vs_ap_takes_the_cell_s_episodes_and_else_the_replay_s_marked() -> None:
+    replayed = ("Hopper-v5-acp t0", (1, None, 3))
+    assert acp_vs_ap.episodes_text({"acp_critic_episodes": "2"}, replayed) == "2"  # the cell's own record first
+    assert acp_vs_ap.episodes_text({"acp_critic_episodes": "1.6667"}, None) == "1.7"
+    assert acp_vs_ap.episodes_text({"acp_critic_episodes": ""}, replayed) == "1 / - / 3 †"
+    assert acp_vs_ap.episodes_text({}, None) == "" and acp_vs_ap.episodes_text({}, ("X-acp t0", (None,))) == ""

@@ -320,7 +320,8 @@ def to_csv(table: Table) -> str:
     header += [f"penalised_reduction_vs_{x}" for x in COMPARED]
     header += [f"paper_{m}_n_tot" for m in TABLE_METHODS]
     header += [f"paper_reduction_vs_{x}" for x in COMPARED]
-    header += ["ap_step0_return", "acp_step0_return", "acp_critic_heldout_ev", "acp_t_ext", "target"]
+    header += ["ap_step0_return", "acp_step0_return", "acp_critic_heldout_ev", "acp_critic_episodes", "acp_t_ext",
+               "target"]
     header += ["acp_at_most_paper", "missing"]
     w.writerow(header)
 
@@ -351,7 +352,8 @@ def to_csv(table: Table) -> str:
         out += [num(paper.get(f"reduction_vs_{x}")) for x in COMPARED]
         out += [num(seed_mean(row.results[AP], "pretrained_return")),
                 num(seed_mean(row.results[ACP], "pretrained_return")),
-                num(seed_mean(row.results[ACP], "critic_heldout_ev")), num(seed_mean(row.results[ACP], "t_ext")),
+                num(seed_mean(row.results[ACP], "critic_heldout_ev")),
+                num(seed_mean(row.results[ACP], "critic_episodes")), num(seed_mean(row.results[ACP], "t_ext")),
                 num(next((r.target for r in row.results.values() if r is not None and r.target is not None), None))]
         out += [at_most_paper(row), " ".join(row.missing)]
         w.writerow(out)

@@ -92,11 +92,15 @@ def test_csv_says_where_acp_started_and_how_its_critic_fitted(collection: Collec
     ip = "InvertedPendulum-v5"
     acp = collection.results[(ip, "acp")]
     seeds = tuple(dataclasses.replace(s, pretrained_return=900.0 + 10 * i, critic_heldout_ev=0.5 if i else None,
-                                      t_ext=1100) for i, s in enumerate(acp.per_seed))
+                                      critic_episodes=2 * i or None, t_ext=1100) for i, s in enumerate(acp.per_seed))
     collection.results[(ip, "acp")] = dataclasses.replace(acp, per_seed=seeds, target=950.0)
     row = next(r for r in csv.DictReader(io.StringIO(to_csv(table_one(collection)))) if r["env"] == "InvertedPendulum")
     assert float(row["acp_step0_return"]) == 910.0 and float(row["acp_critic_heldout_ev"]) == 0.5  # seeds with one
     assert float(row["acp_t_ext"]) == 1100 and float(row["target"]) == 950 and row["ap_step0_return"] == ""
+    assert float(row["acp_critic_episodes"]) == 3.0  # seeds 1 and 2 (2, 4 episodes); seed 0 predates the record
+    rows = csv.DictReader(io.StringIO(to_csv(table_one(collection, tasks=PAPER_TASKS))))
+    walker = next(r for r in rows if r["env"] == "Walker2d")  # a row without ACP runs
+    assert walker["acp_critic_episodes"] == ""
 
 
 def test_every_cell_states_its_trial_count(collection: Collection) -> None:
