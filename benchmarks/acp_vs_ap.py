@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 from critic_replay import replayed_episodes  # this directory: the scripts run as benchmarks/<name>.py
 
+from acpstudy.errors import StorageError
 from acpstudy.evaluation import VectorEvaluator
 from acpstudy.experts import ExpertConfig
 from acpstudy.experts.bank import bank_entries
@@ -94,7 +95,10 @@ def main() -> None:
         raise SystemExit(f"acp_vs_ap: no such table: {args.table}")
     rows = {r["env"]: r for r in csv.DictReader(args.table.open())}
     experts = {e.task: e for e in bank_entries(config=ExpertConfig())}
-    replayed = {} if args.replay is None else replayed_episodes(args.replay)
+    try:
+        replayed = {} if args.replay is None else replayed_episodes(args.replay)
+    except StorageError as exc:
+        raise SystemExit(f"acp_vs_ap: {exc}") from None
     from_replay = False
     points: list[tuple[str, float, float, bool, bool]] = []  # task, AP step 0, reduction, ends early, strict
     lines = ["| task | T | ends early | T_ext − T | AP step 0 | ACP step 0 | critic EV | critic episodes "

@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import optuna
+import pytest
 from benchmark_scripts import load_script
 
 from acpstudy.study import create_study, run_worker
@@ -65,3 +66,13 @@ def test_acp_vs_ap_takes_the_cell_s_episodes_and_else_the_replay_s_marked() -> N
     assert acp_vs_ap.episodes_text({"acp_critic_episodes": "1.6667"}, None) == "1.7"
     assert acp_vs_ap.episodes_text({"acp_critic_episodes": ""}, replayed) == "1 / - / 3 †"
     assert acp_vs_ap.episodes_text({}, None) == "" and acp_vs_ap.episodes_text({}, ("X-acp t0", (None,))) == ""
+
+
+def test_acp_vs_ap_names_a_missing_replay_storage_and_writes_nothing(tmp_path: Path, monkeypatch) -> None:
+    table, out = tmp_path / "table1.csv", tmp_path / "acp_vs_ap.md"
+    table.write_text("env\n")
+    monkeypatch.setattr("sys.argv", ["acp_vs_ap.py", "--table", str(table), "--out", str(out),
+                                     "--replay", f"sqlite:///{tmp_path / 'none.db'}"])
+    with pytest.raises(SystemExit, match="acp_vs_ap: no studies at .*none.db.*does not exist"):
+        acp_vs_ap.main()
+    assert not out.exists() and not (tmp_path / "none.db").exists()
