@@ -291,6 +291,26 @@ def _method_result(storage: Any, study: optuna.Study, spec: StudyInfo, best: Fro
     )
 
 
+def config_change(first: FrozenTrial, trial: FrozenTrial, param: str) -> str:
+    """How ``trial``'s recorded configuration differs from ``first``'s outside the swept ``param``
+    (e.g. a task default changed between them: ``"obs_min_std 0.1 against 0.0"``); "" where they
+    agree or either predates the record."""
+    def flat(d: Any, prefix: str = "") -> dict[str, Any]:
+        if not isinstance(d, dict):
+            return {}
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    a, b = flat(first.user_attrs.get("config")), flat(trial.user_attrs.get("config"))
+    if not a or not b:
+        return ""
+    swept = param.rsplit(".", 1)[-1]
+    keys = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k) and k.rsplit(".", 1)[-1] != swept)
+    return ", ".join(f"{k} {b.get(k)} against {a.get(k)}" for k in keys)
+
+
 def _sweep(study: optuna.Study, spec: StudyInfo, problems: list[str]) -> SweepResult | None:
     grid = spec.grid
     if len(grid) != 1:
@@ -298,9 +318,15 @@ def _sweep(study: optuna.Study, spec: StudyInfo, problems: list[str]) -> SweepRe
         return None
     (param,) = grid
     points: dict[float, list[dict[str, Any]]] = {}
-    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+    complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    for t in complete:
         params = t.user_attrs.get("params", {})
         if param not in params:
+            continue
+        other = config_change(complete[0], t, param)
+        if other:
+            problems.append(f"study {study.study_name}: trial {t.number} ran another configuration than trial "
+                            f"{complete[0].number} ({other}); left out of the sweep")
             continue
         per_seed = _per_seed(t, f"study {study.study_name}", problems)
         if per_seed is None:

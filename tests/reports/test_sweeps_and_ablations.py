@@ -77,3 +77,21 @@ def test_a_sweep_band_is_the_seed_range_and_never_below_zero() -> None:
     (series,) = sweep_figure(sweep).series
     assert series.low == (0.1, 0.1) and series.high == (281.124, 40.1)
     assert series.y[0] == pytest.approx((0.1 + 40.1 + 281.124) / 3)
+
+
+def test_a_sweep_point_run_under_another_configuration_is_named_not_mixed_in() -> None:
+    """A sweep's trials that ran after a task default changed (Pusher's obs_min_std, 0 -> 0.1, between
+    its n_exp sweep's sixth trial and the retry of its seventh) differ outside the swept parameter."""
+    from acpstudy.reports.collect import config_change
+
+    def trial(n_exp: int, floor: float, config: bool = True) -> optuna.trial.FrozenTrial:
+        attrs = {"config": {"n_exp": n_exp, "obs_min_std": floor, "task": {"obs_min_std": floor, "r_max": 3.0},
+                            "ppo": {"learning_rate": 3e-4}}} if config else {}
+        return optuna.trial.create_trial(value=1.0, user_attrs=attrs)
+
+    first = trial(200, 0.0)
+    assert config_change(first, trial(10_000, 0.0), "n_exp") == ""  # only the swept parameter differs
+    assert config_change(first, trial(1000, 0.1), "n_exp") == ("obs_min_std 0.1 against 0.0, "
+                                                               "task.obs_min_std 0.1 against 0.0")
+    assert config_change(first, trial(1000, 0.1, config=False), "n_exp") == ""  # a record without its config
+    assert config_change(first, trial(200, 0.0), "ppo.learning_rate") == ""
