@@ -136,8 +136,10 @@ def replayed_episodes(replay: str) -> dict[str, tuple[str, tuple[int | None, ...
     out = {}
     for summary in storage.get_all_studies():
         match = re.fullmatch(r"(.+)-acp\.replay-t(\d+)", summary.study_name)
-        done = None if match is None else best_trial(optuna.load_study(study_name=summary.study_name, storage=storage))
-        if match is not None and done is not None:
+        if match is None:
+            continue
+        done = best_trial(optuna.load_study(study_name=summary.study_name, storage=storage))
+        if done is not None:
             out[get_task(match[1]).name] = (f"{match[1]}-acp t{match[2]}", _seeds(done, "critic_episodes"))
     return out
 
