@@ -217,8 +217,10 @@ def _idle_retries(rows: list[dict[str, Any]], storage: str | None) -> list[str]:
     from ..storage import redact
 
     url = redact(storage or "sqlite:///acpstudy.db")
+    # The password never goes to the terminal; the command then needs it put back in.
+    secret = " (the URL's password shows as ***: put yours back)" if url != (storage or url) else ""
     return [f"{r['name']}: {r['waiting']} waiting trial(s), no worker running; to run them: acpstudy worker "
-            f"--storage {url} --study {r['name']} --n-trials {r['finished'] + r['waiting']}\n"
+            f"--storage {url} --study {r['name']} --n-trials {r['finished'] + r['waiting']}{secret}\n"
             for r in rows if r["waiting"] and not r["running"]]
 
 

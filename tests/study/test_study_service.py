@@ -611,3 +611,18 @@ def test_a_shortfall_study_stores_its_rule_and_older_studies_keep_the_budget_rul
     assert "--miss-value" in err and "nearest" in err
     with pytest.raises(ConfigError, match="unknown miss value 'nearest'"):
         replace(quick_spec(), miss_value="nearest")
+
+
+def test_the_idle_hint_never_prints_a_password_and_says_where_it_is_left_out() -> None:
+    """The hint is a command to copy; with a password in the storage URL it shows ``***`` and says so,
+    and a URL without one is printed as given, with no note."""
+    from acpstudy.study.cli import _idle_retries
+
+    row = {"name": "s", "waiting": 1, "running": 0, "finished": 3}
+    [line] = _idle_retries([row], "postgresql://u:hunter2@db.example:5432/acp")
+    assert "hunter2" not in line
+    assert "--storage postgresql://u:***@db.example:5432/acp --study s --n-trials 4" in line
+    assert line.rstrip().endswith("(the URL's password shows as ***: put yours back)")
+    [plain] = _idle_retries([row], "postgresql://u@db.example:5432/acp")
+    assert plain.rstrip().endswith("--n-trials 4")
+    assert _idle_retries([{**row, "running": 1}], None) == []
