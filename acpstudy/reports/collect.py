@@ -276,10 +276,14 @@ def _method_result(storage: Any, study: optuna.Study, spec: StudyInfo, best: Fro
     if rname in reevals:
         rstudy = optuna.load_study(study_name=rname, storage=storage)
         rbest = _best(rstudy)
-        if rbest is not None:
-            source, trial, reevaluated = rname, rbest, True
-        else:
+        other = config_change(best, rbest) if rbest is not None else ""
+        if rbest is None:
             problems.append(f"study {rname}: the re-evaluation has no COMPLETE trial; using the search trial")
+        elif other:  # e.g. a task default changed between the search and its re-evaluation
+            problems.append(f"study {rname}: ran another configuration than trial {best.number} of {name} "
+                            f"({other}); not a re-evaluation of it, using the search trial")
+        else:
+            source, trial, reevaluated = rname, rbest, True
     per_seed = _per_seed(trial, f"study {source}", problems)
     if per_seed is None:
         return None
@@ -291,7 +295,7 @@ def _method_result(storage: Any, study: optuna.Study, spec: StudyInfo, best: Fro
     )
 
 
-def config_change(first: FrozenTrial, trial: FrozenTrial, param: str) -> str:
+def config_change(first: FrozenTrial, trial: FrozenTrial, param: str = "") -> str:
     """How ``trial``'s recorded configuration differs from ``first``'s outside the swept ``param``
     (e.g. a task default changed between them: ``"obs_min_std 0.1 against 0.0"``); "" where they
     agree or either predates the record."""
@@ -306,7 +310,7 @@ def config_change(first: FrozenTrial, trial: FrozenTrial, param: str) -> str:
     a, b = flat(first.user_attrs.get("config")), flat(trial.user_attrs.get("config"))
     if not a or not b:
         return ""
-    swept = param.rsplit(".", 1)[-1]
+    swept = param.rsplit(".", 1)[-1] if param else None
     keys = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k) and k.rsplit(".", 1)[-1] != swept)
     return ", ".join(f"{k} {b.get(k)} against {a.get(k)}" for k in keys)
 

@@ -133,3 +133,37 @@ def test_a_study_that_learned_from_another_expert_is_left_out_of_its_task_s_row(
         assert out.results[("InvertedPendulum-v5", "ap")].trials == 2 and "ip-ap-mine" in out.studies
         assert any(p.startswith("InvertedPendulum-v5: its studies learned from 2 experts (demonstrations ")
                    and p.endswith("; ppo expert e2f4b253825f); its row mixes them") for p in out.problems)
+
+
+def test_a_re_evaluation_under_another_configuration_is_named_and_not_used(tmp_path: Path, quick_spec,
+                                                                          cache_dir: Path) -> None:
+    """A task default that changes between a search and its re-evaluation (Pusher's observation floor,
+    2026-12-19) makes the re-evaluation another configuration's result: the cell keeps the search
+    trial and names why; a re-evaluation that ran the same configuration is the cell's numbers."""
+    import sqlite3
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    create_study("ip-np", quick_spec(method="np", budget=256), storage_url=url, cache_dir=cache_dir)
+    run_worker("ip-np", url, n_trials=1, cache_dir=cache_dir)
+    assert plan_reevaluations(url, seeds=(1000,)) == ["ip-np.reeval-t0"]
+    with sqlite3.connect(tmp_path / "s.db") as src, sqlite3.connect(tmp_path / "drift.db") as dst:
+        src.backup(dst)  # the storage as it stands (its WAL included): the same search, twice
+    source = optuna.load_study(study_name="ip-np", storage=url).trials[0]
+    config = source.user_attrs["config"]
+
+    def reevaluated(storage: str, config: dict[str, object]) -> optuna.trial.FrozenTrial:
+        """The re-evaluation's trial as a worker would store it, with ``config`` recorded."""
+        return optuna.load_study(study_name="ip-np.reeval-t0", storage=storage).add_trial(optuna.create_trial(
+            value=source.value, params=source.params, distributions=source.distributions,
+            user_attrs={**source.user_attrs, "config": config}))
+
+    reevaluated(url, config)
+    cell = collect(url).results[("InvertedPendulum-v5", "np")]
+    assert cell.reevaluated and cell.source == "ip-np.reeval-t0"
+    drift = f"sqlite:///{tmp_path / 'drift.db'}"
+    reevaluated(drift, {**config, "obs_min_std": 0.25})
+    out = collect(drift)
+    cell = out.results[("InvertedPendulum-v5", "np")]
+    assert not cell.reevaluated and cell.source == "ip-np"
+    assert (f"study ip-np.reeval-t0: ran another configuration than trial 0 of ip-np (obs_min_std 0.25 against "
+            f"{config.get('obs_min_std')}); not a re-evaluation of it, using the search trial") in out.problems
