@@ -224,6 +224,19 @@ def _idle_retries(rows: list[dict[str, Any]], storage: str | None) -> list[str]:
             for r in rows if r["waiting"] and not r["running"]]
 
 
+def _cmd_enqueue(args: argparse.Namespace) -> int:
+    from .enqueue import enqueue_from
+
+    e = enqueue_from(args.study, args.source, args.storage, trial=args.trial)
+    said = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in e.carried.items())
+    rest = "".join(f"; {label}: {', '.join(names)}" for label, names in
+                   (("its defaults for", e.defaults), ("clipped into its bounds", e.clipped)) if names)
+    what = f"({said or 'no parameter of its space'}{rest})"
+    print(f"study {e.study} already holds {e.source}'s point {what}; nothing enqueued" if e.duplicate
+          else f"enqueued {e.source} in study {e.study} {what}")
+    return 0
+
+
 def _cmd_worker(args: argparse.Namespace) -> int:
     from .worker import run_worker
 
@@ -362,6 +375,13 @@ def register(sub: Any) -> None:
     _add_storage(lst)
     lst.add_argument("--json", action="store_true")
     lst.set_defaults(handler=_cmd_list)
+
+    enq = ssub.add_parser("enqueue", help="run another study's trial (default: its best) as this study's next")
+    enq.add_argument("--study", required=True, help="the study that runs it")
+    enq.add_argument("--from", dest="source", required=True, help="the study it comes from (same task, any method)")
+    enq.add_argument("--trial", type=int, help="the source's trial number (default: its best COMPLETE trial)")
+    _add_storage(enq)
+    enq.set_defaults(handler=_cmd_enqueue)
 
     worker = sub.add_parser("worker", help="one worker process: pull trials of a study until it has --n-trials")
     worker.add_argument("--study", required=True)

@@ -1,0 +1,108 @@
+"""``study enqueue``: another study's trial as the next trial of a search.
+
+A search of one method starts from what a search of another found (ACP's search from AP's best
+actor settings, AP's from ACP's): the source trial's true values of the parameters this study
+searches, this study's defaults for the rest, clipped into its bounds. The enqueued trial is one
+of the study's trials (``--n-trials`` counts it), so two searches compared cell by cell keep the
+same trial count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import optuna
+from optuna.trial import TrialState
+
+from ..errors import ConfigError
+from ..storage.queries import best_trial
+from .service import load_study
+
+__all__ = ["Enqueued", "enqueue_from"]
+
+
+@dataclass(frozen=True)
+class Enqueued:
+    study: str
+    source: str  #: "<study> trial <n>"
+    carried: dict[str, Any]  #: true values taken from the source trial
+    defaults: tuple[str, ...]  #: parameters the source trial has no value of: this study's defaults
+    clipped: tuple[str, ...]  #: carried values moved into this study's bounds
+    duplicate: bool  #: the same point already waits or ran in the study: nothing enqueued
+
+
+def enqueue_from(name: str, source: str, storage_url: str | None, *, trial: int | None = None) -> Enqueued:
+    """Enqueue in study ``name`` the ``trial`` of study ``source`` (default: its best COMPLETE
+    trial); both studies of one storage and one task."""
+    study, spec = load_study(name, storage_url, write=True)
+    src, src_spec = load_study(source, storage_url, write=True)
+    if src_spec.task != spec.task:
+        raise ConfigError(f"study {source!r} is of task {src_spec.task}, study {name!r} of {spec.task}: "
+                          "a trial is carried within one task")
+    if not spec.space.dimensions:
+        raise ConfigError(f"study {name!r} searches no parameter: there is nothing to enqueue")
+    chosen = _source_trial(src, trial)
+    values = chosen.user_attrs.get("params")
+    if not isinstance(values, dict):
+        raise ConfigError(f"trial {chosen.number} of study {source!r} has no recorded parameters")
+    default = spec.default_point()
+    carried = {d.name: values[d.name] for d in spec.space.dimensions if values.get(d.name) is not None}
+    config = spec.default_config()
+    gamma = float(carried.get("ppo.gamma", config.ppo_config.gamma))
+    tau_bound = config.task.r_max / (1.0 - gamma) if config.task.r_max is not None else None
+    point = {**default, **spec.space.internal_point(carried, tau_bound)}
+    clipped = tuple(d.name for d in spec.space.dimensions
+                    if d.name in carried and not _same(_true(d, point.get(d.optuna_name), tau_bound), carried[d.name]))
+    origin = f"{source} trial {chosen.number}"
+    duplicate = _already_there(study, point)
+    if not duplicate:
+        study.enqueue_trial(point, user_attrs={"origin": f"enqueued from {origin}"})
+    return Enqueued(study=name, source=origin, carried=carried,
+                    defaults=tuple(d.name for d in spec.space.dimensions if d.name not in carried),
+                    clipped=clipped, duplicate=duplicate)
+
+
+def _source_trial(study: optuna.Study, number: int | None) -> optuna.trial.FrozenTrial:
+    if number is None:
+        best = best_trial(study)
+        if best is None:
+            raise ConfigError(f"study {study.study_name!r} has no COMPLETE trial to carry")
+        return best
+    found = [t for t in study.get_trials(deepcopy=False) if t.number == number]
+    if not found:
+        raise ConfigError(f"study {study.study_name!r} has no trial {number}")
+    if found[0].state != TrialState.COMPLETE:
+        raise ConfigError(f"trial {number} of study {study.study_name!r} is {found[0].state.name}, not COMPLETE")
+    return found[0]
+
+
+def _true(d: Any, internal: Any, tau_bound: float | None) -> Any:
+    """The true value of a dimension's Optuna value (for the clipping check)."""
+    if internal is None or d.kind == "categorical":
+        return internal
+    if d.kind == "pow2":
+        return 2 ** int(internal)
+    if d.kind == "one_minus_log":
+        return 1.0 - float(internal)
+    if d.kind == "tau_fraction":
+        return float(internal) * tau_bound if tau_bound else None
+    return internal
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        return abs(float(a) - float(b)) <= 1e-9 * max(1.0, abs(float(b)))
+    return bool(a == b)
+
+
+def _already_there(study: optuna.Study, point: dict[str, Any]) -> bool:
+    """The point waits in the study's queue or a trial ran it (Optuna's ``skip_if_exists``, said)."""
+    for t in study.get_trials(deepcopy=False):
+        if t.state == TrialState.WAITING:
+            fixed = t.system_attrs.get("fixed_params", {})
+            if all(_same(fixed.get(k), v) for k, v in point.items()):
+                return True
+        elif t.params and all(_same(t.params.get(k), v) for k, v in point.items()):
+            return True
+    return False
