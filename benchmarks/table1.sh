@@ -35,7 +35,10 @@
 # 10, a search of 7 sampled trials would be random sampling throughout), MISS_VALUE (how the searches count a seed that misses G_tar: shortfall, the
 # default, ranks misses by how close their best return came, so that a search on a task no
 # configuration reaches still learns; budget: every miss the same; the default pass keeps budget), WORK (working storage, default runs/table1.db), COMMITTED (its committed copy),
-# CHECKPOINTS (mid-seed checkpoints of fine-tuning), NROL_PAPER (1: after the default pass, ACP once
+# CHECKPOINTS (mid-seed checkpoints of fine-tuning), CARRY (1: a search not yet finished takes the
+# other method's search's best trial, where that has one, as one of its TRIALS - 1 trials, through
+# `acpstudy study enqueue`: ACP's parameters AP has no value of stay at ACP's defaults; default 0),
+# NROL_PAPER (1: after the default pass, ACP once
 # more with Table I's n_rol, in a study <task>-acp-nrolpaper; the cell is the better of the two and
 # states its 2 trials), EVAL_SCREEN (K: screened evaluations, --eval-screen K, on the tasks evaluated
 # every 2,000 steps, whose episodes run to 1,000 steps; default off; benchmarks/results/eval_screen/),
@@ -64,6 +67,7 @@ STARTUP=${STARTUP:-4}
 MISS_VALUE=${MISS_VALUE:-shortfall}
 SWEEPS=${SWEEPS:-}
 NROL_PAPER=${NROL_PAPER:-0}
+CARRY=${CARRY:-0}
 BIN=${BIN:-.venv/bin}
 WORK=${WORK:-runs/table1.db}
 COMMITTED=${COMMITTED:-benchmarks/results/reproduction/studies.db}
@@ -163,12 +167,28 @@ SEARCH_FLAGS=(--no-default-trial --sampler tpe --sampler-option "n_startup_trial
 # SEARCH_SEEDS=1 screens: each trial runs seed 0 only (a third of the cost), and the best trial of
 # each tuning study of the cell is then re-evaluated on 3 fresh seeds (1000-1002), which the cell
 # takes; a one-seed trial is never a cell before that (acpstudy.reports.collect._rank).
+finished() {  # the finished trials of study $1 (0 if it does not exist)
+  "$BIN/acpstudy" study list --storage "$STORAGE" --json | "$BIN/python" -c 'import json, sys
+print(next((s["finished"] for s in json.load(sys.stdin) if s["name"] == sys.argv[1]), 0))' "$1"
+}
+carry() {  # CARRY=1: study $1 (run to $3 trials) takes study $2's best trial, once (a point it holds is not enqueued twice)
+  [ "$CARRY" = 1 ] && [ "$(finished "$2")" -gt 0 ] && [ "$(finished "$1")" -lt "$3" ] || return 0
+  # (finished counts pruned trials, a best needs a COMPLETE one: the enqueue then says so, one line)
+  "$BIN/acpstudy" study enqueue --study "$1" --from "$2" --storage "$STORAGE" || echo "== $1: nothing carried from $2"
+}
 for task in $TASKS; do
   [[ " $shipped " == *" $task "* ]] || continue
-  study "$task" acp "$((TRIALS - 1))" "$BUDGET" "$SEARCH_SEEDS" --study "$task-acp-search" "${SEARCH_FLAGS[@]}" \
-    --search "$PPO,$BC,critic.learning_rate,n_rol,tau"
-  study "$task" ap "$((TRIALS - 1))" "$BUDGET" "$SEARCH_SEEDS" --study "$task-ap-search" "${SEARCH_FLAGS[@]}" \
-    --search "$PPO,$BC"
+  for method in acp ap; do
+    search="$PPO,$BC" other=acp
+    [ "$method" = acp ] && search="$PPO,$BC,critic.learning_rate,n_rol,tau" other=ap
+    flags=(--study "$task-$method-search" "${SEARCH_FLAGS[@]}" --search "$search")
+    if [ "$CARRY" = 1 ]; then  # the study first, so that it can take the other search's best before its workers start
+      "$BIN/acpstudy" study create --task "$task" --method "$method" --storage "$STORAGE" --budget "$BUDGET" \
+        --seeds "$SEARCH_SEEDS" $(eval_flags "$task") "${flags[@]}" > /dev/null
+      carry "$task-$method-search" "$task-$other-search" "$((TRIALS - 1))"
+    fi
+    study "$task" "$method" "$((TRIALS - 1))" "$BUDGET" "$SEARCH_SEEDS" "${flags[@]}"
+  done
   if [ "$REEVAL" = 1 ]; then
     echo "== $task: re-evaluating the best trials of ACP and AP on fresh seeds ($(date -u +%FT%TZ))"
     scratch=$(mktemp -d)  # the export's tables of this one task; the committed ones come from the wrap-up
