@@ -47,7 +47,8 @@ def enqueue_from(name: str, source: str, storage_url: str | None, *, trial: int 
     if not isinstance(values, dict):
         raise ConfigError(f"trial {chosen.number} of study {source!r} has no recorded parameters")
     default = spec.default_point()
-    carried = {d.name: values[d.name] for d in spec.space.dimensions if values.get(d.name) is not None}
+    carried = {d.name: values[d.name] for d in spec.space.dimensions  # None: "off", where it is a choice
+               if d.name in values and (values[d.name] is not None or d.kind == "categorical")}
     config = spec.default_config()
     gamma = float(carried.get("ppo.gamma", config.ppo_config.gamma))
     tau_bound = config.task.r_max / (1.0 - gamma) if config.task.r_max is not None else None
