@@ -259,7 +259,11 @@ def _cmaes(spec: StudySpec, seed: int) -> optuna.samplers.BaseSampler:
 
 
 def _grid(spec: StudySpec, seed: int) -> optuna.samplers.BaseSampler:
-    return optuna.samplers.GridSampler(spec.space.grid, seed=seed, **spec.sampler_options)
+    # One grid order for every worker, whatever its sampler seed: GridSampler shuffles its grid by
+    # its seed and gives trial k the k-th point of its own order, so that workers of different seeds
+    # (and a worker restarted after a stop) ran some points twice and others never (2026-12-24:
+    # HumanoidStandup's n_exp sweep on two workers, n_exp 2000 twice and 500 not at all).
+    return optuna.samplers.GridSampler(spec.space.grid, seed=0, **spec.sampler_options)
 
 
 SAMPLERS: dict[str, SamplerFactory] = {

@@ -61,3 +61,21 @@ def test_each_pruner_decides(name: str, quick_spec) -> None:
                 break
         study.tell(trial, state=optuna.trial.TrialState.PRUNED) if pruned else study.tell(trial, float(k))
     assert len(study.trials) == 8
+
+
+def test_workers_of_a_grid_study_run_every_point_once_whatever_their_sampler_seeds(
+        tmp_path: Path, quick_spec, ip_task) -> None:
+    """Each worker seeds its sampler differently (its pid, the time); a grid study's points are
+    still each run once: five workers, one trial each, five distinct points of the 5-point grid."""
+    from acpstudy.objectives import search_space
+
+    grid = ["100", "200", "500", "1000", "2000"]
+    space = search_space("acp", ip_task, grid={"n_rol": grid}, groups=())
+    spec = dataclasses.replace(quick_spec(method="acp"), space=space, sampler="grid")
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    optuna.create_study(study_name="sweep", storage=url)
+    for seed in (11, 2024, 7, 123456, 99):  # a worker each: its own process, its own seed
+        study = optuna.load_study(study_name="sweep", storage=url, sampler=make_sampler(spec, seed=seed))
+        study.optimize(lambda t: float(spec.space.sample(t)["n_rol"]), n_trials=1)
+    ran = [t.params["n_rol"] for t in optuna.load_study(study_name="sweep", storage=url).trials]
+    assert sorted(ran) == [int(v) for v in grid]  # old code: [200, 500, 500, 500, 1000]
