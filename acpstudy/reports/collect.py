@@ -323,6 +323,7 @@ def _sweep(study: optuna.Study, spec: StudyInfo, problems: list[str]) -> SweepRe
     (param,) = grid
     points: dict[float, list[dict[str, Any]]] = {}
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    ran: dict[float, int] = {}  # a point's first trial: a second one of the same point is not more seeds
     for t in complete:
         params = t.user_attrs.get("params", {})
         if param not in params:
@@ -332,6 +333,11 @@ def _sweep(study: optuna.Study, spec: StudyInfo, problems: list[str]) -> SweepRe
             problems.append(f"study {study.study_name}: trial {t.number} ran another configuration than trial "
                             f"{complete[0].number} ({other}); left out of the sweep")
             continue
+        if float(params[param]) in ran:
+            problems.append(f"study {study.study_name}: trial {t.number} ran {param} = {params[param]} again "
+                            f"(trial {ran[float(params[param])]}); left out of the sweep")
+            continue
+        ran[float(params[param])] = t.number
         per_seed = _per_seed(t, f"study {study.study_name}", problems)
         if per_seed is None:
             continue

@@ -95,3 +95,23 @@ def test_a_sweep_point_run_under_another_configuration_is_named_not_mixed_in() -
                                                                "task.obs_min_std 0.1 against 0.0")
     assert config_change(first, trial(1000, 0.1, config=False), "n_exp") == ""  # a record without its config
     assert config_change(first, trial(200, 0.0), "ppo.learning_rate") == ""
+
+
+def test_a_sweep_point_run_twice_counts_its_seeds_once(tmp_path: Path, cache_dir: Path, ip_expert,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """Two workers of different sampler seeds ran one grid point twice (HumanoidStandup's n_exp
+    sweep, 2026-12-24, before the grid order was fixed): the point keeps its first trial's seeds."""
+    from acpstudy.reports.collect import collect
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    assert main(["study", "sweep", "--task", "InvertedPendulum-v5", "--storage", url, "--cache-dir", str(cache_dir),
+                 "--over", "n_exp", "--values", "30,300", *QUICK]) == 0
+    study = optuna.load_study(study_name="InvertedPendulum-v5-sweep-n_exp", storage=url)
+    first = next(t for t in study.trials if t.params["n_exp"] == 30)
+    study.add_trial(optuna.create_trial(value=first.value, params=first.params, distributions=first.distributions,
+                                        user_attrs=first.user_attrs))
+    out = collect(url)
+    (sweep,) = out.sweeps
+    assert [(v, len(records)) for v, records in sweep.points] == [(30.0, 1), (300.0, 1)]
+    assert (f"study InvertedPendulum-v5-sweep-n_exp: trial {len(study.trials) - 1} ran n_exp = 30 again "
+            f"(trial {first.number}); left out of the sweep") in out.problems
