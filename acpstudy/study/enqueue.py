@@ -46,15 +46,12 @@ def enqueue_from(name: str, source: str, storage_url: str | None, *, trial: int 
     values = chosen.user_attrs.get("params")
     if not isinstance(values, dict):
         raise ConfigError(f"trial {chosen.number} of study {source!r} has no recorded parameters")
-    default = spec.default_point()
     carried = {d.name: values[d.name] for d in spec.space.dimensions  # None: "off", where it is a choice
                if d.name in values and (values[d.name] is not None or d.kind == "categorical")}
-    config = spec.default_config()
-    gamma = float(carried.get("ppo.gamma", config.ppo_config.gamma))
-    tau_bound = config.task.r_max / (1.0 - gamma) if config.task.r_max is not None else None
-    point = {**default, **spec.space.internal_point(carried, tau_bound)}
+    point = spec.point(carried)
+    tau_bound = spec.tau_bound(carried)
     clipped = tuple(d.name for d in spec.space.dimensions
-                    if d.name in carried and not _same(_true(d, point.get(d.optuna_name), tau_bound), carried[d.name]))
+                    if d.name in carried and _outside(d, carried[d.name], tau_bound))
     origin = f"{source} trial {chosen.number}"
     duplicate = _already_there(study, point)
     if not duplicate:
@@ -78,17 +75,12 @@ def _source_trial(study: optuna.Study, number: int | None) -> optuna.trial.Froze
     return found[0]
 
 
-def _true(d: Any, internal: Any, tau_bound: float | None) -> Any:
-    """The true value of a dimension's Optuna value (for the clipping check)."""
-    if internal is None or d.kind == "categorical":
-        return internal
-    if d.kind == "pow2":
-        return 2 ** int(internal)
-    if d.kind == "one_minus_log":
-        return 1.0 - float(internal)
-    if d.kind == "tau_fraction":
-        return float(internal) * tau_bound if tau_bound else None
-    return internal
+def _outside(d: Any, value: Any, tau_bound: float | None) -> bool:
+    """Whether the true ``value`` lies outside the dimension's bounds (and so is clipped)."""
+    if d.kind == "categorical":
+        return value not in d.choices
+    x = float(value) / tau_bound if d.kind == "tau_fraction" and tau_bound else float(value)
+    return not d.low <= x <= d.high
 
 
 def _same(a: Any, b: Any) -> bool:

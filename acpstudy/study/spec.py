@@ -123,13 +123,24 @@ class StudySpec:
     def default_point(self) -> dict[str, Any]:
         """The pipeline's default configuration (the zoo's hyperparameters, Table I's n_exp, the
         task's τ, with the fixed values applied) as Optuna parameters of the searched space."""
+        return self.point({})
+
+    def point(self, values: dict[str, Any]) -> dict[str, Any]:
+        """``values`` (true values by parameter name) over the default configuration, as Optuna
+        parameters of the searched space (clipped into its bounds), and τ's bound r_max / (1 - γ)."""
+        return self.space.internal_point(*self._with_defaults(values))
+
+    def tau_bound(self, values: dict[str, Any]) -> float | None:
+        """τ's bound r_max / (1 - γ) at ``values``' γ (else the default's); None without r_max."""
+        return self._with_defaults(values)[1]
+
+    def _with_defaults(self, values: dict[str, Any]) -> tuple[dict[str, Any], float | None]:
         from ..params import read_param
 
         config = self.default_config()
-        values = {d.name: read_param(config, d.name) for d in self.space.dimensions}
-        r_max, gamma = config.task.r_max, float(values.get("ppo.gamma", config.ppo_config.gamma))
-        tau_bound = r_max / (1.0 - gamma) if r_max is not None else None
-        return self.space.internal_point(values, tau_bound)
+        merged = {**{d.name: read_param(config, d.name) for d in self.space.dimensions}, **values}
+        r_max, gamma = config.task.r_max, float(merged.get("ppo.gamma", config.ppo_config.gamma))
+        return merged, (r_max / (1.0 - gamma) if r_max is not None else None)
 
     def task_spec(self) -> TaskSpec:
         return get_task(self.task, target_return=self.target, r_max=self.r_max)
