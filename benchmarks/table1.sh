@@ -38,7 +38,9 @@
 # CHECKPOINTS (mid-seed checkpoints of fine-tuning), CARRY (1: a search not yet finished takes the
 # other method's search's best trial, where that has one, as one of its TRIALS - 1 trials, through
 # `acpstudy study enqueue`: ACP's parameters AP has no value of stay at ACP's defaults; default 0),
-# NROL_PAPER (1: after the default pass, ACP once
+# LINGER (0: a study's worker leaves once its last trials all run in other queues, `study run
+# --no-linger`, so that this queue moves on to its next study instead of idling; default 1, stay to
+# retry a trial whose worker dies), NROL_PAPER (1: after the default pass, ACP once
 # more with Table I's n_rol, in a study <task>-acp-nrolpaper; the cell is the better of the two and
 # states its 2 trials), EVAL_SCREEN (K: screened evaluations, --eval-screen K, on the tasks evaluated
 # every 2,000 steps, whose episodes run to 1,000 steps; default off; benchmarks/results/eval_screen/),
@@ -68,6 +70,7 @@ MISS_VALUE=${MISS_VALUE:-shortfall}
 SWEEPS=${SWEEPS:-}
 NROL_PAPER=${NROL_PAPER:-0}
 CARRY=${CARRY:-0}
+LINGER=${LINGER:-1}
 BIN=${BIN:-.venv/bin}
 WORK=${WORK:-runs/table1.db}
 COMMITTED=${COMMITTED:-benchmarks/results/reproduction/studies.db}
@@ -117,7 +120,7 @@ study() {  # task method trials budget seeds [extra flags...]
   echo "== $task $method: $trials trial(s), $seeds seed(s), budget $budget ($(date -u +%FT%TZ))"
   "$BIN/acpstudy" study run --task "$task" --method "$method" --storage "$STORAGE" --workers "$WORKERS" \
     --n-trials "$trials" --budget "$budget" --seeds "$seeds" $(eval_flags "$task") \
-    --checkpoints "$CHECKPOINTS" "$@"
+    --checkpoints "$CHECKPOINTS" $([ "$LINGER" = 0 ] && echo --no-linger) "$@"
   checkpoint
 }
 

@@ -162,6 +162,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             options=_options(args),
             **_max_failures(args),
             **_checkpoints(args),
+            linger=not args.no_linger,
         )
     except KeyboardInterrupt as exc:  # a user's stop (ctrl-C, SIGTERM): the workers re-enqueued their trials
         print(format_status(study_status(name, _storage(args))))
@@ -251,6 +252,7 @@ def _cmd_worker(args: argparse.Namespace) -> int:
         worker_index=args.worker_index,
         **_max_failures(args),
         **_checkpoints(args),
+        linger=not args.no_linger,
     )
     return 130 if report.interrupted else 0
 
@@ -285,6 +287,8 @@ def _add_worker_options(p: argparse.ArgumentParser) -> None:
                         "(default: checkpoints/ in the study's artifact folder, or the cache for s3://)")
     p.add_argument("--checkpoint-every", type=non_negative_int, metavar="SECONDS",
                    help=f"seconds between checkpoints of a seed (0: none; default: {CHECKPOINT_EVERY})")
+    p.add_argument("--no-linger", action="store_true", help="leave once the study's last trials all run elsewhere "
+                   "(default: stay, to retry one whose worker dies)")
 
 
 def _add_spec_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:

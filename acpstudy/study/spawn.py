@@ -37,6 +37,7 @@ def worker_command(
     max_failures: int | None = MAX_FAILURES,
     checkpoints: str | None = None,
     checkpoint_every: int = CHECKPOINT_EVERY,
+    linger: bool = True,
 ) -> list[str]:
     """The exact ``acpstudy worker`` command line a local (or container) worker runs."""
     cmd = [
@@ -67,6 +68,8 @@ def worker_command(
         cmd += ["--checkpoints", checkpoints]
     if checkpoint_every != CHECKPOINT_EVERY:
         cmd += ["--checkpoint-every", str(checkpoint_every)]
+    if not linger:
+        cmd.append("--no-linger")
     return cmd
 
 
@@ -83,6 +86,7 @@ def run_workers(
     max_failures: int | None = MAX_FAILURES,
     checkpoints: str | None = None,
     checkpoint_every: int = CHECKPOINT_EVERY,
+    linger: bool = True,
 ) -> list[int]:
     """Spawn ``n_workers`` local worker processes and wait; returns their exit codes.
 
@@ -116,7 +120,7 @@ def run_workers(
             for i in range(n_workers):
                 cmd = worker_command(study_name, storage_url, n_trials=n_trials, cache_dir=cache_dir,
                                      artifacts=artifacts, worker_index=i, options=options, max_failures=max_failures,
-                                     checkpoints=checkpoints, checkpoint_every=checkpoint_every)
+                                     checkpoints=checkpoints, checkpoint_every=checkpoint_every, linger=linger)
                 procs.append(subprocess.Popen(cmd, env=env))
             if progress and total is not None and sys.stderr.isatty():
                 from tqdm.auto import tqdm

@@ -97,11 +97,14 @@ def run_worker(
     sampler_seed: int | None = None,
     checkpoints: str | os.PathLike[str] | None = None,
     checkpoint_every: int = CHECKPOINT_EVERY,
+    linger: bool = True,
 ) -> WorkerReport:
     """Work on the study until it holds ``n_trials`` finished trials (None: the grid size or forever).
 
     While the last trials run elsewhere the worker waits instead of leaving: if one of them dies,
-    its stale trial is failed and re-enqueued and this worker takes it. After ``max_failures``
+    its stale trial is failed and re-enqueued and this worker takes it. With ``linger=False`` it
+    leaves then (a queue of studies moves on; a dead trial is failed and retried by the next worker
+    of the study, whose start looks for stale trials). After ``max_failures``
     trials of this worker failed in a row (None: never) it raises :class:`StudyError`.
 
     ``sampler_seed`` seeds this worker's sampler (None: drawn from the study name, worker index,
@@ -183,6 +186,10 @@ def run_worker(
                     break
                 busy, waiting = counts[TrialState.RUNNING], counts[TrialState.WAITING]
                 if target is not None and finished + busy >= target and waiting == 0:
+                    if not linger:
+                        progress_log.info("worker %d: the last %d trial(s) of %s run elsewhere; leaving (--no-linger)",
+                                          worker_index, busy, study_name)
+                        break
                     time.sleep(poll_seconds)  # the last trials run elsewhere; stay in case one dies
                     continue
                 study.only_waiting = target is not None and finished + busy + waiting >= target

@@ -176,6 +176,32 @@ def test_a_study_of_the_users_own_task_runs_in_worker_processes(tmp_path: Path, 
     assert trial.user_attrs["config"]["task"]["time_limit"] == 123
 
 
+@pytest.mark.integration
+def test_a_no_linger_worker_leaves_while_the_last_trial_runs_elsewhere(tmp_path: Path, quick_spec,
+                                                                       cache_dir: Path) -> None:
+    """The default worker stays until the last trial, run by another, ends (to retry it if its worker
+    dies); ``--no-linger`` leaves at once, so that a queue of studies moves on."""
+    url = f"sqlite:///{tmp_path / 'linger.db'}"
+    # G_tar out of reach: the one trial runs its whole budget, far longer than the second worker's start
+    create_study("linger", quick_spec(budget=200_000, method="np", target=1e9), storage_url=url, cache_dir=cache_dir)
+    busy = _spawn("linger", url, 1, cache_dir, 0)
+    try:
+        _wait_running("linger", url, 1, proc=busy)
+        cmd = worker_command("linger", url, n_trials=1, cache_dir=cache_dir, artifacts=None, worker_index=1,
+                             options=FAST_HEARTBEAT, linger=False)
+        assert cmd[-1] == "--no-linger"
+        leaver = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
+                                env={**os.environ, "ACPSTUDY_TORCH_THREADS": "1"})
+        assert leaver.returncode == 0, leaver.stderr
+        assert "worker 1: the last 1 trial(s) of linger run elsewhere; leaving" in leaver.stderr, leaver.stderr
+        assert busy.poll() is None and _states("linger", url) == {"RUNNING": 1}  # it left while the trial ran
+        (trial,) = optuna.load_study(study_name="linger", storage=url).trials
+        assert trial.user_attrs["worker"].endswith(":0")  # and ran nothing
+    finally:
+        busy.send_signal(signal.SIGTERM)
+        busy.communicate(timeout=60)
+
+
 @pytest.mark.parametrize("stop", ["SIGTERM to study run", "ctrl-C"])
 def test_a_stopped_study_run_exits_130_and_stops_its_workers(tmp_path: Path, quick_spec, cache_dir: Path,
                                                                stop: str) -> None:
