@@ -17,8 +17,8 @@ import optuna
 from optuna.storages import RDBStorage
 from optuna.trial import FrozenTrial, TrialState
 
-__all__ = ["TrialTimes", "best_trial", "carried_seeds_in_flight", "complete_trial_seconds", "trial_attr",
-           "trial_counts", "trial_times"]
+__all__ = ["TrialTimes", "best_trial", "carried_seeds_in_flight", "complete_trial_seconds", "rdb_backend",
+           "trial_attr", "trial_counts", "trial_times"]
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ class TrialTimes:
     complete: datetime.datetime | None
 
 
-def _rdb(storage: Any) -> RDBStorage | None:
+def rdb_backend(storage: Any) -> RDBStorage | None:
     """The RDBStorage behind ``storage`` (Optuna wraps it in a cache), else None."""
     backend = getattr(storage, "_backend", storage)
     return backend if isinstance(backend, RDBStorage) else None
@@ -47,7 +47,7 @@ def _local(utc: datetime.datetime | None) -> datetime.datetime | None:
 def trial_counts(study: optuna.Study) -> dict[TrialState, int]:
     """The number of trials in each state (every state present, zeros included)."""
     counts = dict.fromkeys(TrialState, 0)
-    rdb = _rdb(study._storage)
+    rdb = rdb_backend(study._storage)
     if rdb is None:
         for t in study.get_trials(deepcopy=False):
             counts[t.state] += 1
@@ -69,7 +69,7 @@ def trial_counts(study: optuna.Study) -> dict[TrialState, int]:
 
 def trial_times(study: optuna.Study, states: tuple[TrialState, ...]) -> list[TrialTimes]:
     """Number, state and start/complete times of the trials in ``states``, by number."""
-    rdb = _rdb(study._storage)
+    rdb = rdb_backend(study._storage)
     if rdb is None:
         return [
             TrialTimes(t.number, t.state, t.datetime_start, t.datetime_complete)
@@ -98,7 +98,7 @@ def complete_trial_seconds(study: optuna.Study) -> list[float]:
     start to end. A retried trial's own start to end holds only what it ran itself: a trial of
     three 1e6-step seeds, two of them carried and one resumed at 848k, is 11 minutes by its times
     and 2.4 hours of its seeds."""
-    rdb = _rdb(study._storage)
+    rdb = rdb_backend(study._storage)
     if rdb is None:
         done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
         return [_seconds(t.user_attrs.get("per_seed"), t.datetime_start, t.datetime_complete) for t in done]
@@ -130,7 +130,7 @@ def _seconds(per_seed: Any, start: datetime.datetime | None, done: datetime.date
 def trial_attr(study: optuna.Study, key: str, states: tuple[TrialState, ...]) -> list[tuple[int, TrialState, Any]]:
     """``(number, state, value)`` of the user attribute ``key`` of the trials in ``states`` that
     have it, by number (on an RDB storage one query, not the trials)."""
-    rdb = _rdb(study._storage)
+    rdb = rdb_backend(study._storage)
     if rdb is None:
         return [(t.number, t.state, t.user_attrs[key]) for t in study.get_trials(deepcopy=False, states=states)
                 if key in t.user_attrs]
@@ -166,7 +166,7 @@ def carried_seeds_in_flight(study: optuna.Study) -> list[dict[str, Any]]:
 def best_trial(study: optuna.Study) -> FrozenTrial | None:
     """The COMPLETE trial of the lowest value (ties: the lowest number), or None; minimising
     studies only, as acpstudy's are."""
-    rdb = _rdb(study._storage)
+    rdb = rdb_backend(study._storage)
     if rdb is None:
         done = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.value is not None]
         return min(done, key=lambda t: (t.value, t.number)) if done else None

@@ -17,6 +17,7 @@ from ..methods import METHODS
 from ..objectives import MISS_VALUES
 from ..storage import StorageOptions
 from .definition import SWEEPS, merge_settings, read_config, study_name, study_spec
+from .drop import register_drop
 
 if TYPE_CHECKING:
     from .spec import StudySpec
@@ -194,6 +195,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 def _cmd_list(args: argparse.Namespace) -> int:
     from ..formatting import format_table
+    from .drop import idle_retries
     from .status import list_studies
 
     rows = list_studies(args.storage)
@@ -208,21 +210,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
                 align="llll" + "r" * len(keys),
             )
         )
-        print("".join(_idle_retries(rows, args.storage)), end="")
+        print("".join(idle_retries(rows, args.storage)), end="")
     return 0
-
-
-def _idle_retries(rows: list[dict[str, Any]], storage: str | None) -> list[str]:
-    """A line per study whose waiting trials no worker runs now, with the command that runs them
-    (a worker stops at the study's finished count it is given, so finished + waiting)."""
-    from ..storage import redact
-
-    url = redact(storage or "sqlite:///acpstudy.db")
-    # The password never goes to the terminal; the command then needs it put back in.
-    secret = " (the URL's password shows as ***: put yours back)" if url != (storage or url) else ""
-    return [f"{r['name']}: {r['waiting']} waiting trial(s), no worker running; to run them: acpstudy worker "
-            f"--storage {url} --study {r['name']} --n-trials {r['finished'] + r['waiting']}{secret}\n"
-            for r in rows if r["waiting"] and not r["running"]]
 
 
 def _cmd_enqueue(args: argparse.Namespace) -> int:
@@ -386,6 +375,7 @@ def register(sub: Any) -> None:
     enq.add_argument("--trial", type=int, help="the source's trial number (default: its best COMPLETE trial)")
     _add_storage(enq)
     enq.set_defaults(handler=_cmd_enqueue)
+    register_drop(ssub)
 
     worker = sub.add_parser("worker", help="one worker process: pull trials of a study until it has --n-trials")
     worker.add_argument("--study", required=True)

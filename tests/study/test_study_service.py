@@ -147,7 +147,8 @@ def test_list_counts_trials_by_state_and_names_waiting_ones_nobody_runs(capsys: 
                               "failed"]
     hints = [line for line in out if "waiting trial" in line]
     assert hints == [f"idle: 1 waiting trial(s), no worker running; to run them: acpstudy worker --storage {url} "
-                     "--study idle --n-trials 2"]
+                     f"--study idle --n-trials 2; to drop one: acpstudy study drop --storage {url} --study idle "
+                     "--trial N"]
 
 
 def test_config_file_and_status(capsys: pytest.CaptureFixture[str], tmp_path: Path, cache_dir: Path,
@@ -616,13 +617,14 @@ def test_a_shortfall_study_stores_its_rule_and_older_studies_keep_the_budget_rul
 def test_the_idle_hint_never_prints_a_password_and_says_where_it_is_left_out() -> None:
     """The hint is a command to copy; with a password in the storage URL it shows ``***`` and says so,
     and a URL without one is printed as given, with no note."""
-    from acpstudy.study.cli import _idle_retries
+    from acpstudy.study.drop import idle_retries as _idle_retries
 
     row = {"name": "s", "waiting": 1, "running": 0, "finished": 3}
     [line] = _idle_retries([row], "postgresql://u:hunter2@db.example:5432/acp")
     assert "hunter2" not in line
-    assert "--storage postgresql://u:***@db.example:5432/acp --study s --n-trials 4" in line
+    assert "--storage postgresql://u:***@db.example:5432/acp --study s --n-trials 4;" in line
+    assert "study drop --storage postgresql://u:***@db.example:5432/acp --study s --trial N" in line
     assert line.rstrip().endswith("(the URL's password shows as ***: put yours back)")
     [plain] = _idle_retries([row], "postgresql://u@db.example:5432/acp")
-    assert plain.rstrip().endswith("--n-trials 4")
+    assert plain.rstrip().endswith("--trial N") and "***" not in plain
     assert _idle_retries([{**row, "running": 1}], None) == []
