@@ -71,8 +71,16 @@ def idle_retries(rows: list[dict[str, Any]], storage: str | None) -> list[str]:
     secret = " (the URL's password shows as ***: put yours back)" if url != (storage or url) else ""
     return [f"{r['name']}: {r['waiting']} waiting trial(s), no worker running; to run them: acpstudy worker "
             f"--storage {url} --study {r['name']} --n-trials {r['finished'] + r['waiting']}; "
-            f"to drop one: acpstudy study drop --storage {url} --study {r['name']} --trial N{secret}\n"
+            f"to drop one: acpstudy study drop --storage {url} --study {r['name']} --trial {_numbers(r)}{secret}\n"
             for r in rows if r["waiting"] and not r["running"]]
+
+
+def _numbers(row: dict[str, Any]) -> str:
+    """The waiting trial's number, or N and the numbers (a row without them: N)."""
+    numbers = row.get("waiting_trials") or []
+    if len(numbers) == 1:
+        return str(numbers[0])
+    return f"N (N: {', '.join(map(str, numbers))})" if numbers else "N"
 
 
 def _cmd_drop(args: Any) -> int:

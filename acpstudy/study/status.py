@@ -116,7 +116,7 @@ def study_status(study_name: str, storage_url: str | None = None) -> StudyStatus
 def list_studies(storage_url: str | None = None) -> list[dict[str, Any]]:
     """Each study's name, task, method, purpose, trial count and count per state (counted, not
     loaded): ``finished`` (COMPLETE or PRUNED), ``running``, ``waiting`` (retries and enqueued
-    trials a worker has yet to take) and ``failed``."""
+    trials a worker has yet to take; their numbers in ``waiting_trials``) and ``failed``."""
     storage = open_storage(storage_url, heartbeat=False, create=False, write=False)
     out = []
     for s in storage.get_all_studies():
@@ -134,6 +134,8 @@ def list_studies(storage_url: str | None = None) -> list[dict[str, Any]]:
                 "running": counts[TrialState.RUNNING],
                 "waiting": counts[TrialState.WAITING],
                 "failed": counts[TrialState.FAIL],
+                "waiting_trials": [t.number for t in study.get_trials(deepcopy=False, states=(TrialState.WAITING,))]
+                if counts[TrialState.WAITING] else [],
             }
         )
     return out

@@ -46,7 +46,8 @@ def test_a_waiting_trial_is_dropped_with_its_reason_and_left_out_of_the_idle_hin
     study, _ = create_study(name, quick_spec(method="np"), storage_url=url, cache_dir=cache_dir)
     study.enqueue_trial({"ppo.learning_rate": 2e-4})  # trial 1 waits beside the default trial 0
     assert main(["study", "list", "--storage", url]) == 0
-    assert f"{name}: 2 waiting trial(s), no worker running" in capsys.readouterr().out
+    before = capsys.readouterr().out
+    assert f"{name}: 2 waiting trial(s), no worker running" in before and "--trial N (N: 0, 1)" in before
     assert main(["study", "drop", "--storage", url, "--study", name, "--trial", "0", "--reason", "superseded"]) == 0
     assert f"dropped trial 0 of study {name}: WAITING -> FAIL (dropped: superseded)" in capsys.readouterr().out
     first, second = _trials(url, name)
@@ -57,7 +58,7 @@ def test_a_waiting_trial_is_dropped_with_its_reason_and_left_out_of_the_idle_hin
     assert main(["study", "list", "--storage", url]) == 0
     out = capsys.readouterr().out
     assert f"{name}: 1 waiting trial(s), no worker running" in out
-    assert f"to drop one: acpstudy study drop --storage {url} --study {name} --trial N" in out
+    assert f"to drop one: acpstudy study drop --storage {url} --study {name} --trial 1\n" in out
 
 
 def test_what_is_not_a_waiting_trial_is_a_one_line_error_and_nothing_changes(

@@ -140,6 +140,7 @@ def test_list_counts_trials_by_state_and_names_waiting_ones_nobody_runs(capsys: 
     assert main(["study", "list", "--storage", url, "--json"]) == 0
     rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
     assert [rows["idle"][k] for k in ("trials", "finished", "running", "waiting", "failed")] == [2, 1, 0, 1, 0]
+    assert rows["idle"]["waiting_trials"] == [1] and rows["busy"]["waiting_trials"] == []
     assert [rows["busy"][k] for k in ("trials", "running", "waiting")] == [2, 1, 0]
     assert main(["study", "list", "--storage", url]) == 0
     out = capsys.readouterr().out.splitlines()
@@ -148,7 +149,7 @@ def test_list_counts_trials_by_state_and_names_waiting_ones_nobody_runs(capsys: 
     hints = [line for line in out if "waiting trial" in line]
     assert hints == [f"idle: 1 waiting trial(s), no worker running; to run them: acpstudy worker --storage {url} "
                      f"--study idle --n-trials 2; to drop one: acpstudy study drop --storage {url} --study idle "
-                     "--trial N"]
+                     "--trial 1"]
 
 
 def test_config_file_and_status(capsys: pytest.CaptureFixture[str], tmp_path: Path, cache_dir: Path,
