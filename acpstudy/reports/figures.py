@@ -8,6 +8,7 @@ optuna-dashboard). The data and the pictures cannot drift apart.
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,8 @@ __all__ = ["Figure", "Series", "ablation_figure", "learning_curves", "normalised
            "reduction_figure", "sweep_figure", "sweep_values"]
 
 COLORS = {name: v.color for name, v in METHODS.items()}
+#: The reduction figure's lowest axis value (%); what lies below is written under the axis.
+REDUCTION_FLOOR = -200.0
 
 
 @dataclass(frozen=True)
@@ -40,6 +43,8 @@ class Series:
     color: str | None = None
     marker: bool = False
     highlight: int | None = None  #: index of a point to mark (the minimum of a sweep)
+    partial: tuple[bool, ...] | None = None  #: bar: a lower bound (not every seed reached G_tar), hatched
+    texts: tuple[str, ...] | None = None  #: bar: a word above each bar ("": none)
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,7 @@ class Figure:
     logx: bool = False
     logy: bool = False
     hlines: tuple[tuple[float, str], ...] = ()  #: (y, label)
+    ylim: tuple[float, float] | None = None  #: the y axis's range (None: the data's)
     notes: tuple[str, ...] = field(default_factory=tuple)
 
 
@@ -112,8 +118,14 @@ def reduction_figure(table: Table) -> Figure | None:
                              tuple(math.nan if v is None else v for v in ys), tuple(lo), tuple(hi), COLORS[x]))
     if not series:
         return None
+    # One loss of several hundred percent (and its interval) would flatten every other bar: the axis
+    # stops at REDUCTION_FLOOR and the note gives what lies below it.
+    cut = [f"{cat} {s.label}: {v:.0f}% (CI {lo:.0f} to {hi:.0f}%)" for s in series
+           for cat, v, lo, hi in zip(cats, s.y, s.low or s.y, s.high or s.y)
+           if not math.isnan(v) and min(v, lo if not math.isnan(lo) else v) < REDUCTION_FLOOR]
+    notes = (f"axis cut at {REDUCTION_FLOOR:.0f}%: {', '.join(cut)}",) if cut else ()
     return Figure("reductions", "Sample reduction of ACP", "", "fewer environment steps (%)", tuple(series),
-                  kind="bar", categories=cats)
+                  kind="bar", categories=cats, ylim=(REDUCTION_FLOOR, 110.0) if cut else None, notes=notes)
 
 
 def paper_figure(table: Table) -> Figure | None:
@@ -129,13 +141,16 @@ def paper_figure(table: Table) -> Figure | None:
     for m, grey in ((ACP, "#555555"), (AP, "#aaaaaa")):
         ours = [r.penalised_n_tot(m) for r in rows]
         theirs = [r.paper.get(PAPER_KEYS[m]) for r in rows if r.paper is not None]
+        results = [r.results.get(m) for r in rows]
+        partial = tuple(res is not None and not res.reached for res in results)
         series.append(Series(f"{METHODS[m].label} ours", xs, tuple(math.nan if v is None else v / 1000 for v in ours),
-                             color=COLORS[m]))
+                             color=COLORS[m], partial=partial,
+                             texts=tuple(f"{res.n_reached}/{res.seeds}" if p and res is not None else ""
+                                         for res, p in zip(results, partial))))
         series.append(Series(f"{METHODS[m].label} paper", xs,
                              tuple(math.nan if v is None else v / 1000 for v in theirs), color=grey))
-    missed = [f"{_name(r.task)} {METHODS[m].label} {res.n_reached}/{res.seeds}" for r in rows for m in (ACP, AP)
-              if (res := r.results.get(m)) is not None and not res.reached]
-    notes = (f"seeds that reached G_tar, where not all did (bar = lower bound): {', '.join(missed)}",) if missed else ()
+    notes = ("hatched: not every seed reached G_tar; the bar is the penalised mean (a missed seed at its budget), "
+             "a lower bound, and above it the seeds that reached",) if any(any(x.partial or ()) for x in series) else ()
     return Figure("ours-vs-paper", "n_tot: ours and the paper's", "", "n_tot (thousands of steps, log)",
                   tuple(series), kind="bar", categories=cats, logy=True, notes=notes)
 
@@ -231,7 +246,12 @@ def save_matplotlib(fig: Figure, out_dir: Path) -> list[Path]:
             if s.low is not None and s.high is not None:
                 lo, hi = np.asarray(s.low), np.asarray(s.high)
                 err = np.nan_to_num(np.vstack([y - lo, hi - y]), nan=0.0).clip(min=0)
-            ax.bar(pos, y, width, yerr=err, label=s.label, color=s.color, capsize=2)
+            bars = ax.bar(pos, y, width, yerr=err, label=s.label, color=s.color, capsize=2)
+            for bar, lower in zip(bars, s.partial or ()):
+                if lower:  # a lower bound: the outline in the series' colour, hatched
+                    bar.set(facecolor="white", edgecolor=s.color, hatch="////", linewidth=0.8)
+            if s.texts:
+                ax.bar_label(bars, labels=list(s.texts), fontsize=5, rotation=90, padding=1.5, color=s.color)
         else:
             ax.plot(x, y, label=s.label, color=s.color, marker="o" if s.marker else None, ms=4)
             if s.low is not None and s.high is not None:
@@ -247,11 +267,25 @@ def save_matplotlib(fig: Figure, out_dir: Path) -> list[Path]:
         ax.set_xscale("log")
     if fig.logy:
         ax.set_yscale("log")
+    if fig.ylim is not None:
+        ax.set_ylim(*fig.ylim)
+    elif any(s.texts for s in fig.series):  # room above the highest bar for its word
+        low, high = ax.get_ylim()
+        ax.set_ylim(low, high * 1.8 if fig.logy else high + 0.12 * (high - low))
     ax.set(title=fig.title, xlabel=fig.xlabel, ylabel=fig.ylabel)
-    if fig.notes:  # under the axis, where a category axis has no label
-        ax.set_xlabel("\n".join(filter(None, [fig.xlabel, *fig.notes])), fontsize=6)
+    if fig.notes:  # under the axis, where a category axis has no label, wrapped to the figure's width
+        notes = [textwrap.fill(n, 120) for n in fig.notes]
+        ax.set_xlabel("\n".join(filter(None, [fig.xlabel, *notes])), fontsize=6)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    handles, _ = ax.get_legend_handles_labels()
+    if any(any(s.partial or ()) for s in fig.series):
+        from matplotlib.patches import Patch
+
+        handles.append(Patch(facecolor="white", edgecolor="k", hatch="////", label="lower bound"))
+    if fig.kind == "bar":  # beside the axes: a bar chart has no empty corner
+        ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    else:
+        ax.legend(handles=handles, fontsize=7)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{fig.slug}.png", out_dir / f"{fig.slug}.pdf"]
     for p in paths:
@@ -275,7 +309,9 @@ def to_plotly(fig: Figure) -> Any:
                        "array": [None if math.isnan(h) or math.isnan(v) else h - v for h, v in zip(s.high, s.y)],
                        "arrayminus": [None if math.isnan(lo) or math.isnan(v) else v - lo
                                       for lo, v in zip(s.low, s.y)]}
-            g.add_bar(x=x, y=y, name=s.label, marker_color=s.color, error_y=err)
+            pattern = {"shape": ["/" if p else "" for p in s.partial]} if s.partial else None
+            g.add_bar(x=x, y=y, name=s.label, marker_color=s.color, error_y=err, marker_pattern=pattern,
+                      text=list(s.texts) if s.texts else None)
             continue
         if s.low is not None and s.high is not None:
             g.add_scatter(x=x + x[::-1], y=list(s.high) + list(s.low)[::-1], fill="toself", line={"width": 0},
@@ -293,4 +329,6 @@ def to_plotly(fig: Figure) -> Any:
         g.update_xaxes(type="log")
     if fig.logy:
         g.update_yaxes(type="log")
+    if fig.ylim is not None:
+        g.update_yaxes(range=list(fig.ylim))
     return g

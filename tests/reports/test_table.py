@@ -120,7 +120,30 @@ def test_the_ours_vs_paper_figure_marks_lower_bounds(collection: Collection) -> 
     by_label = {s.label: s.y for s in fig.series}
     assert by_label["ACP ours"] == (1.0,) and by_label["ACP paper"] == (3.1,) and by_label["AP paper"] == (4.5,)
     assert by_label["AP ours"] == pytest.approx(((2000 + 3000 + 10_100) / 3 / 1000,))  # penalised: a lower bound
-    assert fig.notes and "InvertedPendulum AP 2/3" in fig.notes[0]
+    ours = {s.label: s for s in fig.series if s.label.endswith("ours")}
+    assert ours["AP ours"].partial == (True,) and ours["AP ours"].texts == ("2/3",)  # hatched, its seeds above it
+    assert ours["ACP ours"].partial == (False,) and ours["ACP ours"].texts == ("",)
+    assert fig.notes and "lower bound" in fig.notes[0]
+    from acpstudy.reports.figures import to_plotly  # the dashboard's copy hatches the same bars
+
+    bars = {d.name: d for d in to_plotly(fig).data}
+    assert bars["AP ours"].marker.pattern.shape == ("/",) and bars["AP ours"].text == ("2/3",)
+
+
+def test_the_reduction_figure_cuts_its_axis_below_a_loss_of_several_hundred_percent_and_says_so(
+        collection: Collection) -> None:
+    from acpstudy.reports.figures import REDUCTION_FLOOR, reduction_figure
+
+    table = table_one(collection, tasks=PAPER_TASKS)
+    fig = reduction_figure(table)
+    assert fig is not None and fig.ylim is None and not fig.notes  # nothing below the floor: the data's axis
+    (row,) = [r for r in table.rows if r.reductions.get("pirl") is not None or r.reductions.get("ap") is not None]
+    far = dataclasses.replace(row, reductions={**row.reductions, "pirl": -656.7},
+                              reduction_cis={**row.reduction_cis, "pirl": (-4350.0, -60.0)})
+    fig = reduction_figure(dataclasses.replace(table, rows=[far if r is row else r for r in table.rows]))
+    assert fig is not None and fig.ylim == (REDUCTION_FLOOR, 110.0)
+    assert fig.notes == ("axis cut at -200%: InvertedPendulum vs PIRL: -657% (CI -4350 to -60%)",)
+    assert -656.7 in next(s for s in fig.series if s.label == "vs PIRL").y  # the value itself is kept
 
 
 def test_a_cell_that_reached_on_more_seeds_ranks_before_one_that_reached_on_none() -> None:
