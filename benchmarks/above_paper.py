@@ -34,6 +34,7 @@ import argparse
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from acp_vs_ap import expert_text  # this directory: the scripts run as benchmarks/<name>.py
@@ -193,6 +194,49 @@ def by_algorithm(rows: list[Row]) -> str:
     return "By the expert's algorithm: " + "; ".join(parts) + "."
 
 
+#: Where a point's name may go, in points from the point (tried in this order, nearest first) and
+#: its alignment; the far ones are drawn with a leader to their point.
+_NEAR_SPOTS = ((5, 3, "left"), (-5, 3, "right"), (5, -9, "left"), (-5, -9, "right"), (0, 7, "center"),
+               (0, -13, "center"))
+LABEL_SPOTS = tuple((dx * k, dy * k, ha) for k in (1, 2.5, 4, 6) for dx, dy, ha in _NEAR_SPOTS)
+LEADER = {"arrowstyle": "-", "lw": 0.4, "color": "0.55", "shrinkA": 0, "shrinkB": 3}  #: name to its point
+
+
+def _place_labels(fig: Any, ax: Any, labels: list[tuple[str, float, float]]) -> None:
+    """Each name at the first of LABEL_SPOTS where it stays inside the axes and overlaps no name
+    placed before and no point (else at the first spot): neighbouring tasks' names no longer print
+    over each other."""
+    from matplotlib.text import Text
+
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    frame = ax.get_window_extent(renderer)
+    dots = [(px - 4, py - 4, px + 4, py + 4) for px, py in (ax.transData.transform((x, y)) for _, x, y in labels)]
+    boxes: list[tuple[float, float, float, float]] = []
+
+    def place(name: str, x: float, y: float, spot: tuple[float, float, str]) -> tuple[Any, Any]:
+        dx, dy, ha = spot
+        ann = ax.annotate(name, (x, y), textcoords="offset points", xytext=(dx, dy), ha=ha, fontsize=6,
+                          arrowprops=LEADER)
+        ann.update_positions(renderer)  # where the offset puts it (else it is measured at its point)
+        return ann, Text.get_window_extent(ann, renderer)  # the name alone, not its leader
+
+    def free(b: Any) -> bool:
+        inside = frame.x0 <= b.x0 and b.x1 <= frame.x1 and frame.y0 <= b.y0 and b.y1 <= frame.y1
+        return inside and not any(b.x0 < x1 and x0 < b.x1 and b.y0 < y1 and y0 < b.y1
+                                  for x0, y0, x1, y1 in boxes + dots)
+
+    for name, x, y in labels:
+        for spot in LABEL_SPOTS:
+            ann, box = place(name, x, y, spot)
+            if free(box):
+                break
+            ann.remove()
+        else:  # nowhere free: the nearest spot
+            ann, box = place(name, x, y, LABEL_SPOTS[0])
+        boxes.append((box.x0, box.y0, box.x1, box.y1))
+
+
 def figure(rows: list[Row], out: Path) -> None:
     import matplotlib
 
@@ -203,7 +247,7 @@ def figure(rows: list[Row], out: Path) -> None:
                "misses near G_tar": "tab:orange", "misses far below": "tab:red"}
     fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=150)
     low = -0.3  # Ant's BC starts at -2.1 (below standing still): drawn at the edge, its value named
-    placed = 0
+    labels = []
     for kind, colour in colours.items():
         pts = [r for r in rows if r.kind == kind and r.start is not None and r.best is not None]
         for r in pts:
@@ -211,11 +255,9 @@ def figure(rows: list[Row], out: Path) -> None:
             x, clipped = max(r.start, low), r.start < low
             ax.scatter([x], [r.best], color=colour, s=36, marker="<" if clipped else "o",
                        label=kind if r is pts[0] else None)
-            name = f"{r.task} ({r.start:.2f})" if clipped else r.task
-            ax.annotate(name, (x, r.best), textcoords="offset points", fontsize=6,
-                        xytext=(4, 3) if placed % 2 == 0 else (-4, -9), ha="left" if placed % 2 == 0 else "right")
-            placed += 1
+            labels.append((f"{r.task} ({r.start:.2f})" if clipped else r.task, x, r.best))
     ax.set_xlim(low - 0.05, 1.2)
+    ax.set_ylim(min([-0.15, *(y for _, _, y in labels)]) - 0.05, 1.25)
     ax.axhline(1.0, color="0.4", lw=0.8, ls="--")
     ax.plot([0, 1.1], [0, 1.1], color="0.8", lw=0.8)
     ax.set(xlabel="BC's step-0 return, normalised (1 = G_tar)",
@@ -224,6 +266,7 @@ def figure(rows: list[Row], out: Path) -> None:
     ax.legend(fontsize=7, loc="lower right")
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
+    _place_labels(fig, ax, labels)  # after the layout: the overlaps are measured where the names end up
     fig.savefig(out.with_suffix(".png"))
     plt.close(fig)
 
