@@ -9,6 +9,8 @@ same trial count.
 
 from __future__ import annotations
 
+import contextlib
+import uuid
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,6 +19,7 @@ from optuna.trial import TrialState
 
 from ..errors import ConfigError
 from ..storage.queries import best_trial
+from .drop import drop_waiting
 from .service import load_study
 
 __all__ = ["Enqueued", "enqueue_from"]
@@ -55,7 +58,9 @@ def enqueue_from(name: str, source: str, storage_url: str | None, *, trial: int 
     origin = f"{source} trial {chosen.number}"
     duplicate = _already_there(study, point)
     if not duplicate:
-        study.enqueue_trial(point, user_attrs={"origin": f"enqueued from {origin}"})
+        token = uuid.uuid4().hex  # which of the point's trials is this enqueue's
+        study.enqueue_trial(point, user_attrs={"origin": f"enqueued from {origin}", "enqueue_id": token})
+        duplicate = _keep_first(study, name, storage_url, point, origin, token)
     return Enqueued(study=name, source=origin, carried=carried,
                     defaults=tuple(d.name for d in spec.space.dimensions if d.name not in carried),
                     clipped=clipped, duplicate=duplicate)
@@ -89,13 +94,33 @@ def _same(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
-def _already_there(study: optuna.Study, point: dict[str, Any]) -> bool:
-    """The point waits in the study's queue or a trial ran it (Optuna's ``skip_if_exists``, said)."""
+def _holding(study: optuna.Study, point: dict[str, Any]) -> list[optuna.trial.FrozenTrial]:
+    """The study's trials of the point, waiting (by their fixed parameters) or run, by number."""
+    found = []
     for t in study.get_trials(deepcopy=False):
         if t.state == TrialState.WAITING:
             fixed = t.system_attrs.get("fixed_params", {})
             if all(_same(fixed.get(k), v) for k, v in point.items()):
-                return True
+                found.append(t)
         elif t.params and all(_same(t.params.get(k), v) for k, v in point.items()):
-            return True
-    return False
+            found.append(t)
+    return sorted(found, key=lambda t: t.number)
+
+
+def _already_there(study: optuna.Study, point: dict[str, Any]) -> bool:
+    """The point waits in the study's queue or a trial ran it (Optuna's ``skip_if_exists``, said)."""
+    return bool(_holding(study, point))
+
+
+def _keep_first(study: optuna.Study, name: str, storage_url: str | None, point: dict[str, Any],
+                origin: str, token: str) -> bool:
+    """After the enqueue: two enqueues of one point that both found the study without it (two queues
+    at the same moment) leave the point's first trial and drop the later waiting ones; True where
+    this enqueue's trial (``token``) is not the first."""
+    first, *later = _holding(study, point)
+    for t in later:
+        if t.state == TrialState.WAITING:
+            with contextlib.suppress(ConfigError):  # the other enqueue dropped it, or a worker took it
+                drop_waiting(name, storage_url, t.number, f"a second enqueue of {origin} (trial {first.number} "
+                             "holds the point)")
+    return first.user_attrs.get("enqueue_id") != token

@@ -88,3 +88,25 @@ def test_bad_sources_are_one_line_errors_and_enqueue_nothing(
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err, err
     assert len(optuna.load_study(study_name="ip-acp", storage=url).trials) == before
+
+
+def test_two_enqueues_of_one_point_at_the_same_moment_leave_one_trial_of_it(
+        tmp_path: Path, quick_spec, cache_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two queues both find the study without the point and both enqueue it: the later trial is
+    dropped (FAIL, its reason named), the earlier waits, and the later enqueue says it was second."""
+    import acpstudy.study.enqueue as enqueue
+
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    for name, method in (("ip-ap", "ap"), ("ip-acp", "acp")):
+        create_study(name, quick_spec(method=method, budget=256), storage_url=url, cache_dir=cache_dir)
+    ap = optuna.load_study(study_name="ip-ap", storage=url)
+    ap.add_trial(optuna.create_trial(value=1.0, user_attrs={"params": {"ppo.learning_rate": 2e-4}}))  # trial 1
+    monkeypatch.setattr(enqueue, "_already_there", lambda study, point: False)  # both checks ran before either enqueue
+    first = enqueue.enqueue_from("ip-acp", "ip-ap", url)
+    second = enqueue.enqueue_from("ip-acp", "ip-ap", url)
+    assert not first.duplicate and second.duplicate
+    default, kept, dropped = optuna.load_study(study_name="ip-acp", storage=url).trials  # trial 0: the default
+    assert (kept.state, dropped.state) == (optuna.trial.TrialState.WAITING, optuna.trial.TrialState.FAIL)
+    assert dropped.user_attrs["failure"] == "dropped: a second enqueue of ip-ap trial 1 (trial 1 holds the point)"
+    assert kept.system_attrs["fixed_params"] == dropped.system_attrs["fixed_params"]
+    assert kept.system_attrs["fixed_params"]["ppo.learning_rate"] == pytest.approx(2e-4)
