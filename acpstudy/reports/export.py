@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -135,24 +136,49 @@ def _sweep_data(collection: Collection) -> list[dict[str, Any]]:
 
 def sweeps_markdown(collection: Collection) -> str:
     """The Fig. 3 sweeps as tables: per grid value the seeds' BC return (n_exp; also as the
-    figure's fraction of G_tar) or n_tot (n_rol), mean and range."""
+    figure's fraction of G_tar, and of the way from the task's trivial return) or n_tot (n_rol),
+    mean and range."""
     out = ["Fig. 3 sweeps (`sweeps.json` holds every record; figures: `figures/sweep-*.png`). \"mean / G_tar\""
            " is the figure's normalisation: for a target at or below zero, the fraction of the way from the"
-           " trivial return to G_tar.", ""]
+           " trivial return to G_tar. \"of the way\" is (mean - R_trivial) / (G_tar - R_trivial) with the"
+           " R_trivial of the task's shipped expert window (the better of random and centre actions), as"
+           " above_paper.md and acp_vs_ap.md normalise BC's start: below 0, BC does worse than doing nothing.", ""]
     for sw in sorted(collection.sweeps, key=lambda s: (s.parameter, s.task)):
         bc = sw.parameter == "n_exp"
         what = "BC return at step 0" if bc else "n_tot (thousands; a missed seed at its budget)"
-        out += [f"**{sw.task}, {sw.method.upper()} over {sw.parameter}** (G_tar {sw.target:.4g}; {what})", "",
-                f"| {sw.parameter} | seeds | mean | range |" + (" mean / G_tar |" if bc else " reached |"),
-                "|---:|---:|---:|---:|---:|"]
+        base = trivial_of_window(sw.task, sw.target) if bc else None
+        out += [f"**{sw.task}, {sw.method.upper()} over {sw.parameter}** (G_tar {sw.target:.4g}"
+                + (f", R_trivial {base:.4g}" if base is not None else "") + f"; {what})", "",
+                f"| {sw.parameter} | seeds | mean | range |" + (" mean / G_tar | of the way |" if bc else " reached |"),
+                "|---:|---:|---:|---:|---:|" + ("---:|" if bc else "")]
         for (value, recs), xs in zip(sw.points, F.sweep_values(sw)):
             if not len(xs):
                 continue
-            last = (f"{float(F.normalised_return(xs, sw.task, sw.target).mean()):.2f}" if bc
-                    else f"{sum(bool(r.get('reached')) for r in recs)}/{len(recs)}")
+            if bc:
+                way = "" if base is None else f"{(float(xs.mean()) - base) / (sw.target - base):.2f}"
+                last = f"{float(F.normalised_return(xs, sw.task, sw.target).mean()):.2f} | {way}"
+            else:
+                last = f"{sum(bool(r.get('reached')) for r in recs)}/{len(recs)}"
             out.append(f"| {value:,.0f} | {len(xs)} | {xs.mean():,.4g} | {xs.min():,.4g} to {xs.max():,.4g} | {last} |")
         out.append("")
     return "\n".join(out)
+
+
+def trivial_of_window(task: str, target: float) -> float | None:
+    """R_trivial of the task's shipped expert window (its bank record), where that window is for
+    this G_tar; else None."""
+    from ..experts.record import META_FILE
+    from ..experts.store import bank_dir
+
+    bank = bank_dir()
+    if bank is None:
+        return None
+    try:
+        window = json.loads((bank / task / META_FILE).read_text()).get("window") or {}
+        base, of = float(window["baseline"]), float(window["target"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return base if math.isclose(of, target, rel_tol=1e-6) and not math.isclose(of, base) else None
 
 
 def _provenance(report: ExportReport, storage_url: str | None) -> dict[str, Any]:

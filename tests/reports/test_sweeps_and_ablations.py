@@ -79,6 +79,30 @@ def test_a_sweep_band_is_the_seed_range_and_never_below_zero() -> None:
     assert series.y[0] == pytest.approx((0.1 + 40.1 + 281.124) / 3)
 
 
+def test_an_expert_sweep_says_how_far_bc_is_from_doing_nothing(tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ant's G_tar (1,327) lies a quarter above standing still (995): BC's 305 at 1,000 steps is
+    0.23 of G_tar but -2.08 of the way, worse than doing nothing; the table says both, with the
+    R_trivial of the bank's window, and nothing where the window is for another G_tar."""
+    from acpstudy.reports.collect import Collection, SweepResult
+    from acpstudy.reports.export import sweeps_markdown
+
+    (tmp_path / "Ant-v5").mkdir()
+    window = {"target": 1327.158, "baseline": 994.92, "fraction": 0.65}
+    (tmp_path / "Ant-v5" / "meta.json").write_text(json.dumps({"window": window}))
+    monkeypatch.setenv("ACPSTUDY_EXPERT_BANK", str(tmp_path))
+    recs = tuple({"initial_return": r} for r in (321.1, 63.3, 531.4))
+    collection = Collection(storage="sqlite:///memory")
+    collection.sweeps.append(SweepResult(task="Ant-v5", method="ap", study="s", parameter="n_exp",
+                                         points=((1000.0, recs),), target=1327.158))
+    text = sweeps_markdown(collection)
+    assert "(G_tar 1327, R_trivial 994.9; BC return at step 0)" in text
+    assert "| 1,000 | 3 | 305.3 | 63.3 to 531.4 | 0.23 | -2.08 |" in text
+    collection.sweeps[0] = SweepResult(task="Ant-v5", method="ap", study="s", parameter="n_exp",
+                                       points=((1000.0, recs),), target=2000.0)  # another G_tar: no baseline
+    assert "| 1,000 | 3 | 305.3 | 63.3 to 531.4 | 0.15 |  |" in sweeps_markdown(collection)
+
+
 def test_a_sweep_point_run_under_another_configuration_is_named_not_mixed_in() -> None:
     """A sweep's trials that ran after a task default changed (Pusher's obs_min_std, 0 -> 0.1, between
     its n_exp sweep's sixth trial and the retry of its seventh) differ outside the swept parameter."""
