@@ -170,10 +170,11 @@ SEARCH_FLAGS=(--no-default-trial --sampler tpe --sampler-option "n_startup_trial
 # SEARCH_SEEDS=1 screens: each trial runs seed 0 only (a third of the cost), and the best trial of
 # each tuning study of the cell is then re-evaluated on 3 fresh seeds (1000-1002), which the cell
 # takes; a one-seed trial is never a cell before that (acpstudy.reports.collect._rank).
-finished() {  # the finished trials of study $1 (0 if it does not exist)
+count() {  # count $1 (finished, running, ...) of study $2 (0 if it does not exist)
   "$BIN/acpstudy" study list --storage "$STORAGE" --json | "$BIN/python" -c 'import json, sys
-print(next((s["finished"] for s in json.load(sys.stdin) if s["name"] == sys.argv[1]), 0))' "$1"
+print(next((s[sys.argv[1]] for s in json.load(sys.stdin) if s["name"] == sys.argv[2]), 0))' "$1" "$2"
 }
+finished() { count finished "$1"; }  # the finished trials of study $1
 carry() {  # CARRY=1: study $1 (run to $3 trials) takes study $2's best trial, once (a point it holds is not enqueued twice)
   [ "$CARRY" = 1 ] && [ "$(finished "$2")" -gt 0 ] && [ "$(finished "$1")" -lt "$3" ] || return 0
   # (finished counts pruned trials, a best needs a COMPLETE one: the enqueue then says so, one line)
@@ -193,7 +194,18 @@ for task in $TASKS; do
     study "$task" "$method" "$((TRIALS - 1))" "$BUDGET" "$SEARCH_SEEDS" "${flags[@]}"
   done
   if [ "$REEVAL" = 1 ]; then
-    echo "== $task: re-evaluating the best trials of ACP and AP on fresh seeds ($(date -u +%FT%TZ))"
+    # With LINGER=0 this queue gets here while another may still run a search's last trial: that
+    # method's re-evaluation is left to the queue that finishes it (its best may still change).
+    methods=() names=()
+    for method in acp ap; do
+      if [ "$(count running "$task-$method-search")" -gt 0 ]; then
+        echo "== $task $method: its search still runs elsewhere; the queue that finishes it re-evaluates it"
+      else
+        methods+=(--reeval-method "$method") names+=("$method")
+      fi
+    done
+    [ ${#methods[@]} -gt 0 ] || continue
+    echo "== $task: re-evaluating the best trials of ${names[*]} on fresh seeds ($(date -u +%FT%TZ))"
     scratch=$(mktemp -d)  # the export's tables of this one task; the committed ones come from the wrap-up
     # Two queues on one storage may both reach this: the one that plans a re-evaluation study the
     # other just created resumes it, and each claims a study before its worker starts and starts
@@ -203,7 +215,7 @@ for task in $TASKS; do
     # workers waited on the first's, and two asking at once gave a study two trials.) Their seeds
     # checkpoint into CHECKPOINTS like the studies' (before 2026-12-23: into the artifact folder the
     # study recorded, another machine's path, so that a stopped seed restarted from its first step).
-    "$BIN/acpstudy" export --storage "$STORAGE" --task "$task" --reeval-method acp --reeval-method ap \
+    "$BIN/acpstudy" export --storage "$STORAGE" --task "$task" "${methods[@]}" \
       --workers "$WORKERS" --checkpoints "$CHECKPOINTS" --no-dashboard --out "$scratch" > /dev/null
     rm -rf "$scratch"
     checkpoint
