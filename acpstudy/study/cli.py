@@ -17,7 +17,7 @@ from ..methods import METHODS
 from ..objectives import MISS_VALUES
 from ..storage import StorageOptions
 from .definition import SWEEPS, merge_settings, read_config, study_name, study_spec
-from .drop import register_drop
+from .drop import idle_retries, register_drop
 
 if TYPE_CHECKING:
     from .spec import StudySpec
@@ -195,7 +195,6 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 def _cmd_list(args: argparse.Namespace) -> int:
     from ..formatting import format_table
-    from .drop import idle_retries
     from .status import list_studies
 
     rows = list_studies(args.storage)

@@ -1,6 +1,6 @@
-"""``study drop``: a waiting trial ended as FAIL with its reason, on a real SQLite file and (with
-ACPSTUDY_TEST_POSTGRES_URL) a real PostgreSQL server; nothing else changes, and a trial a worker
-takes meanwhile is left to it."""
+"""``study drop``: a waiting trial ended as FAIL with its reason, on a real SQLite file, a journal
+file and (with ACPSTUDY_TEST_POSTGRES_URL) a real PostgreSQL server; nothing else changes, and on
+the RDB storages a trial a worker takes meanwhile is left to it."""
 
 from __future__ import annotations
 
@@ -17,17 +17,19 @@ from optuna.trial import TrialState
 import acpstudy.study.drop as drop
 from acpstudy.cli import main
 from acpstudy.errors import ConfigError
+from acpstudy.storage import open_storage
 from acpstudy.study import create_study
 
 POSTGRES = os.environ.get("ACPSTUDY_TEST_POSTGRES_URL")
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
+@pytest.fixture(params=["sqlite", "postgresql", "journal"])
 def storage(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[tuple[str, str]]:
     """(URL, a fresh study name) on each real storage."""
     name = f"drop-{uuid.uuid4().hex[:8]}"
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'drop.db'}", name
+    if request.param in ("sqlite", "journal"):
+        yield (f"sqlite:///{tmp_path / 'drop.db'}" if request.param == "sqlite"
+               else f"journal:///{tmp_path / 'drop.log'}"), name
         return
     if POSTGRES is None:
         pytest.skip("ACPSTUDY_TEST_POSTGRES_URL is not set: no PostgreSQL server to test against")
@@ -37,7 +39,8 @@ def storage(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[tuple[st
 
 
 def _trials(url: str, name: str) -> list[optuna.trial.FrozenTrial]:
-    return optuna.load_study(study_name=name, storage=url).get_trials(deepcopy=False)
+    storage = open_storage(url, heartbeat=False, create=False, write=False)  # journal:/// too
+    return optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False)
 
 
 def test_a_waiting_trial_is_dropped_with_its_reason_and_left_out_of_the_idle_hint(
@@ -86,6 +89,8 @@ def test_a_trial_a_worker_takes_meanwhile_is_left_running(
         storage: tuple[str, str], quick_spec, cache_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The worker pops the trial between drop's check and its write: the write changes nothing."""
     url, name = storage
+    if url.startswith("journal:"):
+        pytest.skip("a journal storage has no transaction: drop uses Optuna's own calls there")
     create_study(name, quick_spec(method="np"), storage_url=url, cache_dir=cache_dir)
     real = drop.rdb_backend
 
