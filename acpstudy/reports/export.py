@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ from .ablations import ablation_csv, ablation_markdown, ablation_table
 from .collect import REEVAL_SEEDS, Collection, collect
 from .reeval import reevaluate
 from .table import Table, table_one, to_csv, to_latex, to_markdown
+from .targets import expert_window
 
 __all__ = ["FORMATS", "ExportReport", "export"]
 
@@ -146,7 +146,7 @@ def sweeps_markdown(collection: Collection) -> str:
     for sw in sorted(collection.sweeps, key=lambda s: (s.parameter, s.task)):
         bc = sw.parameter == "n_exp"
         what = "BC return at step 0" if bc else "n_tot (thousands; a missed seed at its budget)"
-        base = trivial_of_window(sw.task, sw.target) if bc else None
+        base = (expert_window(sw.task, sw.target) or {}).get("baseline") if bc else None
         out += [f"**{sw.task}, {sw.method.upper()} over {sw.parameter}** (G_tar {sw.target:.4g}"
                 + (f", R_trivial {base:.4g}" if base is not None else "") + f"; {what})", "",
                 f"| {sw.parameter} | seeds | mean | range |" + (" mean / G_tar | of the way |" if bc else " reached |"),
@@ -162,23 +162,6 @@ def sweeps_markdown(collection: Collection) -> str:
             out.append(f"| {value:,.0f} | {len(xs)} | {xs.mean():,.4g} | {xs.min():,.4g} to {xs.max():,.4g} | {last} |")
         out.append("")
     return "\n".join(out)
-
-
-def trivial_of_window(task: str, target: float) -> float | None:
-    """R_trivial of the task's shipped expert window (its bank record), where that window is for
-    this G_tar; else None."""
-    from ..experts.record import META_FILE
-    from ..experts.store import bank_dir
-
-    bank = bank_dir()
-    if bank is None:
-        return None
-    try:
-        window = json.loads((bank / task / META_FILE).read_text()).get("window") or {}
-        base, of = float(window["baseline"]), float(window["target"])
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        return None
-    return base if math.isclose(of, target, rel_tol=1e-6) and not math.isclose(of, base) else None
 
 
 def _provenance(report: ExportReport, storage_url: str | None) -> dict[str, Any]:

@@ -97,6 +97,11 @@ def test_an_expert_sweep_says_how_far_bc_is_from_doing_nothing(tmp_path: Path,
                                          points=((1000.0, recs),), target=1327.158))
     text = sweeps_markdown(collection)
     assert "(G_tar 1327, R_trivial 994.9; BC return at step 0)" in text
+    from acpstudy.reports.figures import sweep_figure  # the figure draws doing nothing, and the expert above it
+
+    lines = dict((label, y) for y, label in sweep_figure(collection.sweeps[0]).hlines)
+    assert lines["R_trivial (doing nothing)"] == pytest.approx(994.92 / 1327.158)
+    assert lines["G_exp (0.65 of the way from R_trivial)"] == pytest.approx((994.92 + 0.65 * 332.238) / 1327.158)
     assert "| 1,000 | 3 | 305.3 | 63.3 to 531.4 | 0.23 | -2.08 |" in text
     collection.sweeps[0] = SweepResult(task="Ant-v5", method="ap", study="s", parameter="n_exp",
                                        points=((1000.0, recs),), target=2000.0)  # another G_tar: no baseline
