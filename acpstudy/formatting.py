@@ -102,6 +102,10 @@ def format_status(status: Any) -> str:
         left = ", ".join(str(s) for s in status.seeds if s not in c["seeds"]) or "none"
         lines.append(f"{c['state'].lower()}: trial {c['number']} carries seed(s) {', '.join(map(str, c['seeds']))} "
                      f"of a stopped run ({c['reached']} reached); to run: seed(s) {left}")
+    told = {c["number"] for c in status.carried}
+    if waiting := [n for n in status.waiting if n not in told]:
+        lines.append(f"waiting: trial(s) {', '.join(map(str, waiting))} (the study's next worker runs them; "
+                     "`acpstudy study drop` ends one nobody should run)")
     if status.best is None:
         lines.append("best: none complete yet")
         return "\n".join(lines)

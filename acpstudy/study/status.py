@@ -11,7 +11,7 @@ from __future__ import annotations
 import difflib
 import statistics
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import optuna
@@ -65,6 +65,7 @@ class StudyStatus:
     seeds: list[int]
     budget: int
     miss_value: str = "budget"  #: how a missed seed counts (StudySpec.miss_value)
+    waiting: list[int] = field(default_factory=list)  #: the WAITING trials' numbers
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -110,6 +111,7 @@ def study_status(study_name: str, storage_url: str | None = None) -> StudyStatus
         seeds=list(spec.get("seeds", [])),
         budget=int(spec.get("budget", 0)),
         miss_value=str(spec.get("miss_value", "budget")),
+        waiting=[t.number for t in trial_times(study, (TrialState.WAITING,))],
     )
 
 

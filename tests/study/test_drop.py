@@ -51,8 +51,12 @@ def test_a_waiting_trial_is_dropped_with_its_reason_and_left_out_of_the_idle_hin
     assert main(["study", "list", "--storage", url]) == 0
     before = capsys.readouterr().out
     assert f"{name}: 2 waiting trial(s), no worker running" in before and "--trial N (N: 0, 1)" in before
+    assert main(["study", "status", "--storage", url, "--study", name]) == 0
+    assert "waiting: trial(s) 0, 1 (the study's next worker runs them;" in capsys.readouterr().out
     assert main(["study", "drop", "--storage", url, "--study", name, "--trial", "0", "--reason", "superseded"]) == 0
     assert f"dropped trial 0 of study {name}: WAITING -> FAIL (dropped: superseded)" in capsys.readouterr().out
+    assert main(["study", "status", "--storage", url, "--study", name]) == 0
+    assert "waiting: trial(s) 1 (" in capsys.readouterr().out
     first, second = _trials(url, name)
     assert first.state == TrialState.FAIL and first.user_attrs["failure"] == "dropped: superseded"
     assert first.datetime_complete is not None and first.system_attrs["fixed_params"]  # it says what it was
