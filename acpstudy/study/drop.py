@@ -17,7 +17,7 @@ from typing import Any
 from optuna.trial import TrialState
 
 from ..errors import ConfigError
-from ..storage.queries import rdb_backend
+from ..storage.queries import rdb_backend, trial_times
 from .service import load_study
 
 __all__ = ["drop_waiting", "idle_retries", "register_drop"]
@@ -27,18 +27,19 @@ def drop_waiting(name: str, storage_url: str | None, number: int, reason: str) -
     """End study ``name``'s WAITING trial ``number`` as FAIL; ConfigError (nothing changed) if it
     has no such trial or the trial does not wait (anymore)."""
     study, _ = load_study(name, storage_url, write=True)
-    trials = study.get_trials(deepcopy=False, states=None)
-    trial = next((t for t in trials if t.number == number), None)
-    if trial is None:
-        raise ConfigError(f"study {name!r} has no trial {number} (its trials are 0-{len(trials) - 1})")
-    if trial.state != TrialState.WAITING:
-        raise ConfigError(f"trial {number} of study {name!r} is {trial.state.name}, not WAITING: only a waiting "
+    states = {t.number: t.state for t in trial_times(study, tuple(TrialState))}  # not the trials' records
+    if number not in states:
+        have = f"its trials are 0-{len(states) - 1}" if states else "it has none"
+        raise ConfigError(f"study {name!r} has no trial {number} ({have})")
+    if states[number] != TrialState.WAITING:
+        raise ConfigError(f"trial {number} of study {name!r} is {states[number].name}, not WAITING: only a waiting "
                           "trial is dropped")
+    trial_id = study._storage.get_trial_id_from_study_id_trial_number(study._study_id, number)
     failure = f"dropped: {reason}"
     rdb = rdb_backend(study._storage)
     if rdb is None:  # another storage (journal): Optuna's own calls, not one transaction
-        study._storage.set_trial_user_attr(trial._trial_id, "failure", failure)
-        study._storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)
+        study._storage.set_trial_user_attr(trial_id, "failure", failure)
+        study._storage.set_trial_state_values(trial_id, TrialState.FAIL)
         return
     import sqlalchemy
     from optuna.storages._rdb import models
@@ -49,14 +50,14 @@ def drop_waiting(name: str, storage_url: str | None, number: int, reason: str) -
     with rdb.engine.begin() as conn:  # the state first (SQLite's write lock from the start), then the reason
         ended = conn.execute(
             sqlalchemy.update(trials_table)
-            .where(trials_table.c.trial_id == trial._trial_id, trials_table.c.state == TrialState.WAITING)
+            .where(trials_table.c.trial_id == trial_id, trials_table.c.state == TrialState.WAITING)
             .values(state=TrialState.FAIL, datetime_complete=now)
         )
         if ended.rowcount != 1:  # the block's exception rolls the transaction back
             raise ConfigError(f"trial {number} of study {name!r} was taken by a worker meanwhile: it runs, "
                               "nothing was dropped")
-        conn.execute(sqlalchemy.delete(attrs).where(attrs.c.trial_id == trial._trial_id, attrs.c.key == "failure"))
-        conn.execute(sqlalchemy.insert(attrs).values(trial_id=trial._trial_id, key="failure",
+        conn.execute(sqlalchemy.delete(attrs).where(attrs.c.trial_id == trial_id, attrs.c.key == "failure"))
+        conn.execute(sqlalchemy.insert(attrs).values(trial_id=trial_id, key="failure",
                                                      value_json=json.dumps(failure)))
 
 
