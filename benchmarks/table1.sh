@@ -40,7 +40,8 @@
 # `acpstudy study enqueue`: ACP's parameters AP has no value of stay at ACP's defaults; default 0),
 # LINGER (0: a study's worker leaves once its last trials all run in other queues, `study run
 # --no-linger`, so that this queue moves on to its next study instead of idling; default 1, stay to
-# retry a trial whose worker dies), NROL_PAPER (1: after the default pass, ACP once
+# retry a trial whose worker dies; with CARRY=1 the next search then takes the other's best so far,
+# and REEVAL leaves a search still running elsewhere to the queue that finishes it), NROL_PAPER (1: after the default pass, ACP once
 # more with Table I's n_rol, in a study <task>-acp-nrolpaper; the cell is the better of the two and
 # states its 2 trials), EVAL_SCREEN (K: screened evaluations, --eval-screen K, on the tasks evaluated
 # every 2,000 steps, whose episodes run to 1,000 steps; default off; benchmarks/results/eval_screen/),
