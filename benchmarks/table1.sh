@@ -179,7 +179,8 @@ finished() { count finished "$1"; }  # the finished trials of study $1
 carry() {  # CARRY=1: study $1 (run to $3 trials) takes study $2's best trial, once (a point it holds is not enqueued twice)
   [ "$CARRY" = 1 ] && [ "$(finished "$2")" -gt 0 ] && [ "$(finished "$1")" -lt "$3" ] || return 0
   # (finished counts pruned trials, a best needs a COMPLETE one: the enqueue then says so, one line)
-  "$BIN/acpstudy" study enqueue --study "$1" --from "$2" --storage "$STORAGE" || echo "== $1: nothing carried from $2"
+  # --once: a queue that carried the other's best so far (LINGER=0) does not carry a later best too
+  "$BIN/acpstudy" study enqueue --study "$1" --from "$2" --storage "$STORAGE" --once || echo "== $1: nothing carried from $2"
 }
 for task in $TASKS; do
   [[ " $shipped " == *" $task "* ]] || continue

@@ -216,7 +216,10 @@ def _cmd_list(args: argparse.Namespace) -> int:
 def _cmd_enqueue(args: argparse.Namespace) -> int:
     from .enqueue import enqueue_from
 
-    e = enqueue_from(args.study, args.source, args.storage, trial=args.trial)
+    e = enqueue_from(args.study, args.source, args.storage, trial=args.trial, once=args.once)
+    if e.earlier:
+        print(f"study {e.study} took a trial of {args.source} before ({e.earlier}); nothing enqueued (--once)")
+        return 0
     said = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in e.carried.items())
     rest = "".join(f"; {label}: {', '.join(names)}" for label, names in
                    (("its defaults for", e.defaults), ("clipped into its bounds", e.clipped)) if names)
@@ -372,6 +375,7 @@ def register(sub: Any) -> None:
     enq.add_argument("--study", required=True, help="the study that runs it")
     enq.add_argument("--from", dest="source", required=True, help="the study it comes from (same task, any method)")
     enq.add_argument("--trial", type=int, help="the source's trial number (default: its best COMPLETE trial)")
+    enq.add_argument("--once", action="store_true", help="nothing if the study took a trial of the source before")
     _add_storage(enq)
     enq.set_defaults(handler=_cmd_enqueue)
     register_drop(ssub)

@@ -18,7 +18,7 @@ import optuna
 from optuna.trial import TrialState
 
 from ..errors import ConfigError
-from ..storage.queries import best_trial
+from ..storage.queries import best_trial, trial_attr
 from .drop import drop_waiting
 from .service import load_study
 
@@ -33,11 +33,14 @@ class Enqueued:
     defaults: tuple[str, ...]  #: parameters the source trial has no value of: this study's defaults
     clipped: tuple[str, ...]  #: carried values moved into this study's bounds
     duplicate: bool  #: the same point already waits or ran in the study: nothing enqueued
+    earlier: str = ""  #: with ``once``: the origin of the trial the study took from the source before
 
 
-def enqueue_from(name: str, source: str, storage_url: str | None, *, trial: int | None = None) -> Enqueued:
+def enqueue_from(name: str, source: str, storage_url: str | None, *, trial: int | None = None,
+                 once: bool = False) -> Enqueued:
     """Enqueue in study ``name`` the ``trial`` of study ``source`` (default: its best COMPLETE
-    trial); both studies of one storage and one task."""
+    trial); both studies of one storage and one task. ``once``: nothing where ``name`` already took
+    a trial of ``source`` (whose best may have changed since)."""
     study, spec = load_study(name, storage_url, write=True)
     src, src_spec = load_study(source, storage_url, write=True)
     if src_spec.task != spec.task:
@@ -56,6 +59,10 @@ def enqueue_from(name: str, source: str, storage_url: str | None, *, trial: int 
     clipped = tuple(d.name for d in spec.space.dimensions
                     if d.name in carried and _outside(d, carried[d.name], tau_bound))
     origin = f"{source} trial {chosen.number}"
+    earlier = _taken_from(study, source) if once else ""
+    if earlier:
+        return Enqueued(study=name, source=origin, carried=carried, defaults=(), clipped=(), duplicate=True,
+                        earlier=earlier)
     duplicate = _already_there(study, point)
     if not duplicate:
         token = uuid.uuid4().hex  # which of the point's trials is this enqueue's
@@ -92,6 +99,13 @@ def _same(a: Any, b: Any) -> bool:
     if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
         return abs(float(a) - float(b)) <= 1e-9 * max(1.0, abs(float(b)))
     return bool(a == b)
+
+
+def _taken_from(study: optuna.Study, source: str) -> str:
+    """The origin of the study's first trial enqueued from study ``source``, else ""."""
+    prefix = f"enqueued from {source} trial "
+    return next((f"trial {n}, {v}" for n, _, v in trial_attr(study, "origin", tuple(TrialState))
+                 if isinstance(v, str) and v.startswith(prefix)), "")
 
 
 def _holding(study: optuna.Study, point: dict[str, Any]) -> list[optuna.trial.FrozenTrial]:

@@ -110,3 +110,26 @@ def test_two_enqueues_of_one_point_at_the_same_moment_leave_one_trial_of_it(
     assert dropped.user_attrs["failure"] == "dropped: a second enqueue of ip-ap trial 1 (trial 1 holds the point)"
     assert kept.system_attrs["fixed_params"] == dropped.system_attrs["fixed_params"]
     assert kept.system_attrs["fixed_params"]["ppo.learning_rate"] == pytest.approx(2e-4)
+
+
+def test_once_enqueues_nothing_where_the_study_took_a_trial_of_the_source_before(
+        tmp_path: Path, quick_spec, cache_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A queue that carries AP's best while AP's search still runs may find a new best later:
+    ``--once`` keeps the search at one carried trial."""
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    for name, method in (("ip-ap", "ap"), ("ip-acp", "acp")):
+        create_study(name, quick_spec(method=method, budget=256), storage_url=url, cache_dir=cache_dir)
+    ap = optuna.load_study(study_name="ip-ap", storage=url)
+    ap.add_trial(optuna.create_trial(value=1.0, user_attrs={"params": {"ppo.learning_rate": 2e-4}}))  # trial 1
+    once = ["study", "enqueue", "--study", "ip-acp", "--from", "ip-ap", "--storage", url, "--once"]
+    capsys.readouterr()
+    assert main(once) == 0
+    assert capsys.readouterr().out.startswith("enqueued ip-ap trial 1 in study ip-acp")
+    ap.add_trial(optuna.create_trial(value=0.5, user_attrs={"params": {"ppo.learning_rate": 1.5e-4}}))  # a new best
+    assert main(once) == 0
+    assert capsys.readouterr().out.strip() == ("study ip-acp took a trial of ip-ap before (trial 1, enqueued from "
+                                               "ip-ap trial 1); nothing enqueued (--once)")
+    assert len(_waiting(url, "ip-acp")) == 2  # its default trial and the one carried
+    assert main(once[:-1]) == 0  # without --once the new best is enqueued
+    assert capsys.readouterr().out.startswith("enqueued ip-ap trial 2 in study ip-acp")
+    assert len(_waiting(url, "ip-acp")) == 3
