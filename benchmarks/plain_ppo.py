@@ -123,6 +123,24 @@ def _label(record: dict[str, Any]) -> str:
     return f"Stable-Baselines3 alone, zoo {record['zoo_key']}, seed {record['seed']}{extra}"
 
 
+def split_ours(ours: str) -> tuple[str, str]:
+    """``STORAGE_URL:STUDY`` as (URL, study): the split whose right part is a study of the left's
+    storage, so that a study of a user's task (``module:EnvId-np``) keeps its colon."""
+    import optuna
+
+    for i in (i for i in range(len(ours) - 1, 0, -1) if ours[i] == ":"):
+        url, name = ours[:i], ours[i + 1:]
+        if url.startswith("sqlite:///") and not Path(url[len("sqlite:///"):]).is_file():
+            continue  # opening it would create the file
+        try:
+            names = optuna.get_all_study_names(storage=url)
+        except Exception:  # not a storage URL yet: move the split left
+            continue
+        if name in names:
+            return url, name
+    raise SystemExit(f"plain_ppo.py: --ours {ours!r} names no study of its storage (STORAGE_URL:STUDY)")
+
+
 def figure(out: Path, records: list[dict[str, Any]], ours: str, png: Path, target: float | None) -> None:
     import matplotlib
 
@@ -130,7 +148,7 @@ def figure(out: Path, records: list[dict[str, Any]], ours: str, png: Path, targe
     import matplotlib.pyplot as plt
     import optuna
 
-    url, study_name = ours.rsplit(":", 1)
+    url, study_name = split_ours(ours)
     trial = optuna.load_study(study_name=study_name, storage=url).best_trial
     fig, ax = plt.subplots(figsize=(8, 4.8))
     for curve in trial.user_attrs["curves"]:

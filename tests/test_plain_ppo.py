@@ -65,3 +65,20 @@ def test_a_zoo_entry_with_wrappers_is_refused(tmp_path: Path, monkeypatch) -> No
     with pytest.raises(SystemExit, match="uses env_wrapper, frame_stack"):
         runpy.run_path(SCRIPT, run_name="__main__")
     assert not (tmp_path / "run.json").exists()
+
+
+def test_ours_splits_where_the_study_is_and_opens_no_storage_that_is_not_there(tmp_path: Path) -> None:
+    """``--ours STORAGE_URL:STUDY``: a study of a user's task keeps its colon (``module:EnvId-np``;
+    the split at the last colon read it as study ``EnvId-np`` of storage ``...db:module``), and the
+    candidate URLs tried on the way create no SQLite file."""
+    import optuna
+
+    split_ours = load_script("plain_ppo").split_ours
+    url = f"sqlite:///{tmp_path / 'ours.db'}"
+    for name in ("mymod:MyEnv-v0-np", "Hopper-v5-np"):
+        optuna.create_study(study_name=name, storage=url)
+    assert split_ours(f"{url}:mymod:MyEnv-v0-np") == (url, "mymod:MyEnv-v0-np")
+    assert split_ours(f"{url}:Hopper-v5-np") == (url, "Hopper-v5-np")
+    with pytest.raises(SystemExit, match="names no study of its storage"):
+        split_ours(f"{url}:nope")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ours.db"]
