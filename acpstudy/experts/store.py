@@ -134,7 +134,7 @@ def bank_dir() -> Path | None:
     return repo if repo.is_dir() else None
 
 
-def _read_meta(directory: Path) -> dict[str, Any]:
+def read_meta(directory: Path) -> dict[str, Any]:
     try:
         meta = json.loads((directory / META_FILE).read_text())
         if not isinstance(meta, dict):
@@ -149,7 +149,7 @@ def _from_bank(task: TaskSpec, fingerprint: str) -> Expert | None:
     if bank is None or not (bank / task.env_id / META_FILE).is_file():
         return None
     folder = bank / task.env_id
-    meta = _read_meta(folder)
+    meta = read_meta(folder)
     if meta.get("fingerprint") != fingerprint:
         return None
     check_hash(folder / ACTOR_FILE, meta)
@@ -180,7 +180,7 @@ def get_expert(
     final.parent.mkdir(parents=True, exist_ok=True)
     with FileLock(str(final) + ".lock"):
         if (final / META_FILE).is_file():
-            return load_expert(final / ACTOR_FILE, task, info=ExpertInfo.from_dict(_read_meta(final)))
+            return load_expert(final / ACTOR_FILE, task, info=ExpertInfo.from_dict(read_meta(final)))
         log.info("training expert %s", key)
         snapshots = final.with_name(final.name + ".snapshot")
         expert = train_expert(task, config, snapshot_dir=snapshots, progress=progress)

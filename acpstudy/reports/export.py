@@ -29,7 +29,7 @@ from .ablations import ablation_csv, ablation_markdown, ablation_table
 from .collect import REEVAL_SEEDS, Collection, collect
 from .reeval import reevaluate
 from .table import Table, table_one, to_csv, to_latex, to_markdown
-from .targets import expert_window
+from .targets import shipped_window
 
 __all__ = ["FORMATS", "ExportReport", "export"]
 
@@ -146,7 +146,7 @@ def sweeps_markdown(collection: Collection) -> str:
     for sw in sorted(collection.sweeps, key=lambda s: (s.parameter, s.task)):
         bc = sw.parameter == "n_exp"
         what = "BC return at step 0" if bc else "n_tot (thousands; a missed seed at its budget)"
-        base = (expert_window(sw.task, sw.target) or {}).get("baseline") if bc else None
+        base = (shipped_window(sw.task, sw.target) or {}).get("baseline") if bc else None
         out += [f"**{sw.task}, {sw.method.upper()} over {sw.parameter}** (G_tar {sw.target:.4g}"
                 + (f", R_trivial {base:.4g}" if base is not None else "") + f"; {what})", "",
                 f"| {sw.parameter} | seeds | mean | range |" + (" mean / G_tar | of the way |" if bc else " reached |"),

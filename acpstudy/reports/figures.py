@@ -24,7 +24,7 @@ from .cells import _name
 from .collect import MethodResult, SweepResult
 from .paper import PAPER_KEYS
 from .table import Table
-from .targets import expert_window
+from .targets import shipped_window
 
 __all__ = ["Figure", "Series", "ablation_figure", "learning_curves", "normalised_return", "paper_figure",
            "reduction_figure", "sweep_figure", "sweep_values"]
@@ -209,7 +209,7 @@ def sweep_figure(sweep: SweepResult) -> Figure:
         per = [normalised_return(p, sweep.task, sweep.target) for p in per]
         ylabel, title = "BC return / G_tar", f"{_name(sweep.task)}: return after BC over n_exp"
         hlines: tuple[tuple[float, str], ...] = ((1.0, "G_tar"), (0.65, "G_exp = 0.65 G_tar"))
-        window = expert_window(sweep.task, sweep.target) if sweep.target > 0 else None
+        window = shipped_window(sweep.task, sweep.target) if sweep.target > 0 else None
         if window is not None and window["baseline"] > 0:  # doing nothing already earns part of G_tar (Ant)
             base, frac = window["baseline"], window["fraction"]
             hlines = ((1.0, "G_tar"), ((base + frac * (sweep.target - base)) / sweep.target,

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from .collect import StudyInfo
 
-__all__ = ["expert_identity", "expert_window", "one_expert_per_task", "one_target_per_task", "superseded"]
+__all__ = ["expert_identity", "one_expert_per_task", "one_target_per_task", "shipped_window", "superseded"]
 
 
 def one_target_per_task(specs: dict[str, StudyInfo], problems: list[str]) -> dict[str, StudyInfo]:
@@ -119,22 +119,20 @@ def one_expert_per_task(specs: dict[str, StudyInfo], problems: list[str]) -> dic
     return keep
 
 
-def expert_window(task: str, target: float) -> dict[str, float] | None:
+def shipped_window(task: str, target: float) -> dict[str, float] | None:
     """``baseline`` (R_trivial: the better of random and centre actions) and ``fraction`` (where
     the expert sits, of the way from it to G_tar) of the task's shipped expert window, from its
     bank record, where that window is for this G_tar; else None."""
-    import json
-
-    from ..experts.record import META_FILE
-    from ..experts.store import bank_dir
+    from ..errors import ExpertError
+    from ..experts.store import bank_dir, read_meta
 
     bank = bank_dir()
-    if bank is None:
+    if bank is None or not (bank / task).is_dir():
         return None
     try:
-        window = json.loads((bank / task / META_FILE).read_text()).get("window") or {}
+        window = read_meta(bank / task).get("window") or {}
         base, of, fraction = float(window["baseline"]), float(window["target"]), float(window["fraction"])
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+    except (ExpertError, KeyError, TypeError, ValueError, AttributeError):
         return None
     if not math.isclose(of, target, rel_tol=1e-6) or math.isclose(of, base):
         return None
