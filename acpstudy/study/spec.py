@@ -127,7 +127,7 @@ class StudySpec:
 
     def point(self, values: dict[str, Any]) -> dict[str, Any]:
         """``values`` (true values by parameter name) over the default configuration, as Optuna
-        parameters of the searched space (clipped into its bounds), and τ's bound r_max / (1 - γ)."""
+        parameters of the searched space (clipped into its bounds; τ against its bound r_max / (1 - γ))."""
         return self.space.internal_point(*self._with_defaults(values))
 
     def tau_bound(self, values: dict[str, Any]) -> float | None:
