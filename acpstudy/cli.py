@@ -11,7 +11,6 @@ import argparse
 import json
 import logging
 import sys
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -39,7 +38,7 @@ Handler = Callable[[argparse.Namespace], int]
 def _cmd_run(args: argparse.Namespace) -> int:
     from .demonstrations import load_demonstrations
     from .experts import load_expert
-    from .formatting import format_result
+    from .formatting import EvaluationLines, format_result
     from .methods import get_method
     from .params import make_config
     from .pipelines import run_pipeline
@@ -61,29 +60,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         demonstrations=demos,
         progress=bars,
         # without a terminal (a log file, CI, nohup) the bars are off: a line per evaluation instead
-        reporter=None if bars or args.no_progress else _EvaluationLines(config.task.target_return),
+        reporter=None if bars or args.no_progress else EvaluationLines(config.task.target_return),
     )
     if args.json:
         print(result.to_json(indent=2))
     else:
         print(format_result(result))
     return 0
-
-
-class _EvaluationLines:
-    """Progress of a run without a terminal: one stderr line per fine-tuning evaluation, at most
-    one every ``every`` seconds (the first and any that reaches G_tar always)."""
-
-    def __init__(self, target: float | None, every: float = 10.0) -> None:
-        self.target, self.every, self.last = target, every, -float("inf")
-
-    def __call__(self, steps: int, mean_return: float) -> None:
-        now = time.monotonic()
-        reached = self.target is not None and mean_return >= self.target
-        if now - self.last >= self.every or reached:
-            self.last = now
-            target = f" (G_tar {self.target:g})" if self.target is not None else ""
-            print(f"fine-tune: {steps:,} steps, return {mean_return:.4g}{target}", file=sys.stderr, flush=True)
 
 
 def _cmd_tasks(args: argparse.Namespace) -> int:

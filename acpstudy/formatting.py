@@ -1,7 +1,9 @@
-"""Plain-text tables for the terminal (kept out of the CLI, which only parses and dispatches)."""
+"""Plain-text output for the terminal: tables, and a line per evaluation of a run without progress
+bars (kept out of the CLI, which only parses and dispatches)."""
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -11,7 +13,7 @@ from .methods import PIRL
 if TYPE_CHECKING:  # annotations only: `study status` formats without importing torch
     from .pipelines import PipelineResult
 
-__all__ = ["format_result", "format_status", "format_table"]
+__all__ = ["EvaluationLines", "format_result", "format_status", "format_table"]
 
 
 def format_table(header: Sequence[str], rows: Sequence[Sequence[object]], *, align: str | None = None) -> str:
@@ -152,3 +154,19 @@ def _short(value: object) -> str:
     if isinstance(value, float):
         return f"{value:.4g}"
     return str(value)
+
+
+class EvaluationLines:
+    """Progress of a run without a terminal: one stderr line per fine-tuning evaluation, at most
+    one every ``every`` seconds (the first and any that reaches G_tar always)."""
+
+    def __init__(self, target: float | None, every: float = 10.0) -> None:
+        self.target, self.every, self.last = target, every, -float("inf")
+
+    def __call__(self, steps: int, mean_return: float) -> None:
+        now = time.monotonic()
+        reached = self.target is not None and mean_return >= self.target
+        if now - self.last >= self.every or reached:
+            self.last = now
+            target = f" (G_tar {self.target:g})" if self.target is not None else ""
+            print(f"fine-tune: {steps:,} steps, return {mean_return:.4g}{target}", file=sys.stderr, flush=True)

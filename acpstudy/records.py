@@ -17,7 +17,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["SEED_KEYS", "SeedCurve", "SeedResult", "SeedSummary", "TrialRecord", "penalised_steps"]
+__all__ = ["ABSENT", "SEED_KEYS", "Change", "SeedCurve", "SeedResult", "SeedSummary", "TrialRecord", "dict_changes",
+           "penalised_steps"]
 
 #: The step counts (and ``reached``) every stored per-seed record has; the rest came later.
 SEED_KEYS = ("n_exp", "n_rol", "n_fro", "n_fine", "n_tot", "reached")
@@ -227,3 +228,35 @@ class TrialRecord(SeedSummary):
             raise TypeError("per_seed and curves must be lists")
         return cls(tuple(SeedResult.from_dict(s) for s in per_seed), tuple(SeedCurve.from_dict(c) for c in curves),
                    float(attrs.get("wall_seconds", 0.0)), str(attrs.get("value_rule", "")))
+
+
+#: A key one of two compared records does not have.
+ABSENT = "(absent)"
+
+
+@dataclass(frozen=True)
+class Change:
+    """One leaf where two records differ: its dotted key, the recorded value and the other."""
+
+    key: str
+    recorded: Any
+    now: Any
+
+
+def dict_changes(recorded: Any, now: Any, prefix: str = "") -> list[Change]:
+    """The leaves where two JSON-like values differ, as dotted keys (a missing key: ``(absent)``)."""
+    if isinstance(recorded, Mapping) and isinstance(now, Mapping):
+        changes = []
+        for key in sorted(set(recorded) | set(now), key=str):
+            name = f"{prefix}.{key}" if prefix else str(key)
+            changes += dict_changes(recorded.get(key, ABSENT), now.get(key, ABSENT), name)
+        return changes
+    if isinstance(recorded, (list, tuple)) and isinstance(now, (list, tuple)):
+        recorded, now = list(recorded), list(now)
+    return [] if _same(recorded, now) else [Change(prefix, recorded, now)]
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return bool(a == b)

@@ -28,7 +28,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from ..errors import ConfigError
 from ..methods import ABLATIONS, ACP
-from ..records import SeedCurve, SeedResult, SeedSummary, penalised_steps
+from ..records import SeedCurve, SeedResult, SeedSummary, dict_changes, penalised_steps
 from ..storage import open_storage, redact
 from ..storage.queries import best_trial, trial_counts
 from ..study.names import SPEC_ATTR
@@ -299,20 +299,12 @@ def config_change(first: FrozenTrial, trial: FrozenTrial, param: str = "") -> st
     """How ``trial``'s recorded configuration differs from ``first``'s outside the swept ``param``
     (e.g. a task default changed between them: ``"obs_min_std 0.1 against 0.0"``); "" where they
     agree or either predates the record."""
-    def flat(d: Any, prefix: str = "") -> dict[str, Any]:
-        if not isinstance(d, dict):
-            return {}
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-        return out
-
-    a, b = flat(first.user_attrs.get("config")), flat(trial.user_attrs.get("config"))
+    a, b = first.user_attrs.get("config"), trial.user_attrs.get("config")
     if not a or not b:
         return ""
     swept = param.rsplit(".", 1)[-1] if param else None
-    keys = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k) and k.rsplit(".", 1)[-1] != swept)
-    return ", ".join(f"{k} {b.get(k)} against {a.get(k)}" for k in keys)
+    changes = [c for c in dict_changes(a, b) if c.key.rsplit(".", 1)[-1] != swept]
+    return ", ".join(f"{c.key} {c.now} against {c.recorded}" for c in changes)
 
 
 def _sweep(study: optuna.Study, spec: StudyInfo, problems: list[str]) -> SweepResult | None:

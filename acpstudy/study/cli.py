@@ -18,6 +18,7 @@ from ..objectives import MISS_VALUES
 from ..storage import StorageOptions
 from .definition import SWEEPS, merge_settings, read_config, study_name, study_spec
 from .drop import idle_retries, register_drop
+from .replay import register_replay
 
 if TYPE_CHECKING:
     from .spec import StudySpec
@@ -379,6 +380,7 @@ def register(sub: Any) -> None:
     _add_storage(enq)
     enq.set_defaults(handler=_cmd_enqueue)
     register_drop(ssub)
+    register_replay(ssub)
 
     worker = sub.add_parser("worker", help="one worker process: pull trials of a study until it has --n-trials")
     worker.add_argument("--study", required=True)
