@@ -16,6 +16,7 @@ machine, at today's revision and at the recorded one alike). Nothing is written 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -124,8 +125,7 @@ def replay_trial(name: str, storage_url: str | None, number: int, *, seed: int |
     result = run_pipeline(config, cache_dir=cache, expert=expert, demonstrations=demos, progress=progress,
                           # without bars, a stderr line per evaluation (at most one per 10 s)
                           reporter=None if progress else EvaluationLines(config.task.target_return))
-    return Replay(**{**replay.__dict__, "now": seed_result(result, spec.budget, spec.shortfall()),
-                     "curve": seed_curve(result)})
+    return dataclasses.replace(replay, now=seed_result(result, spec.budget, spec.shortfall()), curve=seed_curve(result))
 
 
 def _provenance_changes(recorded: dict[str, Any]) -> list[Change]:
