@@ -22,6 +22,7 @@ import optuna
 from optuna.trial import TrialState
 
 from acpstudy.provenance import collect_provenance
+from acpstudy.records import ABSENT
 from acpstudy.storage import open_storage
 from acpstudy.study.replay import Replay, replay_trial
 from acpstudy.tasks import PAPER_TASKS
@@ -43,11 +44,14 @@ def _changes(r: Replay) -> str:
     return "; ".join(f"`{c.key}` {json.dumps(c.recorded)} → {json.dumps(c.now)}" for c in r.config_changes) or "none"
 
 
-def _versions(r: Replay, recorded: dict[str, object]) -> tuple[str, str, str]:
-    """(the git revision it ran at, the CPU it ran on, the other provenance that differs)."""
-    revision = str(recorded.get("git_revision") or "")[:7] or "not recorded"
-    cpu = "same as today's" if not any(c.key == "cpu" for c in r.version_changes) else (
-        str(recorded.get("cpu") or "not recorded"))
+def _versions(r: Replay) -> tuple[str, str, str]:
+    """(the git revision it ran at, the CPU it ran on, the other provenance that differs), from the
+    replay's recorded -> now changes (no change: today's)."""
+    recorded = {c.key: c.recorded for c in r.version_changes}
+    revision = str(recorded.get("git revision", "today's"))
+    revision = "not recorded" if revision == ABSENT else revision[:7]
+    cpu = str(recorded.get("cpu", "same as today's"))
+    cpu = "not recorded" if cpu == ABSENT else cpu
     others = [f"{c.key} {c.recorded} → {c.now}" for c in r.version_changes if c.key not in ("git revision", "cpu")]
     return revision, cpu, "; ".join(others) or "none"
 
@@ -86,8 +90,7 @@ def main() -> None:
             if run:
                 print(f"replaying {name} trial {number} ...", flush=True)
             r = replay_trial(name, args.storage, number, run=run, cache_dir=args.cache_dir)
-            recorded = optuna.load_study(study_name=name, storage=storage).trials[number].user_attrs
-            revision, cpu, versions = _versions(r, recorded.get("provenance") or {})
+            revision, cpu, versions = _versions(r)
             rows.append(f"| {name} | {number} | {revision} | {cpu} | {versions} | {_changes(r)} | {_outcome(r)} |")
             replays.append(r.to_dict())
     changed = sum(1 for r in replays if r["config_changes"])
