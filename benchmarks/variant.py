@@ -1,0 +1,194 @@
+"""One setting changed against Table I's default pass, seed for seed (issue 15, item 4).
+
+A *variant* is a default pass run again in its own storage with one setting changed (`study run
+... --set NAME=VALUE`), as the study ``<task>-<method>-<suffix>``. On the kind of CPU a default
+pass ran on, its seeds repeat exactly (``acpstudy study replay``, ``benchmarks/results/drift/``),
+so a seed of the variant differs from the same seed of the default pass by the setting alone. This
+script checks that it may say so (the two recorded configurations differ in the changed setting
+only, and both ran on the same CPU) and puts per seed the step accounting and the returns of
+both side by side, with a figure of their curves.
+
+    .venv/bin/python benchmarks/variant.py --default sqlite:///benchmarks/results/reproduction/studies.db \\
+        --variant sqlite:///benchmarks/results/obs_stats/studies.db --suffix obs-running \\
+        --out benchmarks/results/obs_stats/variant.md --figure benchmarks/results/obs_stats/curves.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import optuna
+from drift import default_trial
+from optuna.trial import TrialState
+
+from acpstudy.records import Change, SeedCurve, SeedResult, TrialRecord, dict_changes
+from acpstudy.storage import StorageError, open_storage
+
+
+@dataclass(frozen=True)
+class Side:
+    """One of the two runs of a pair: its study, trial, CPU and per-seed records."""
+
+    study: str
+    trial: int
+    cpu: str
+    seeds: dict[int, SeedResult]
+    curves: dict[int, SeedCurve]
+    config: dict[str, Any]
+
+    @property
+    def target(self) -> float:
+        return float(self.config["task"]["target_return"])
+
+
+@dataclass(frozen=True)
+class Pair:
+    """A variant study beside the default pass it changes."""
+
+    base: Side
+    variant: Side
+    changes: tuple[Change, ...]  #: where the two recorded configurations differ
+
+    @property
+    def same_cpu(self) -> bool:
+        return self.base.cpu == self.variant.cpu != "not recorded"
+
+    @property
+    def seeds(self) -> list[int]:
+        return sorted(set(self.base.seeds) & set(self.variant.seeds))
+
+
+def _side(storage: Any, name: str, trial: int) -> Side:
+    t = optuna.load_study(study_name=name, storage=storage).trials[trial]
+    record = TrialRecord.from_user_attrs(t.user_attrs)
+    return Side(name, trial, str(t.user_attrs.get("provenance", {}).get("cpu") or "not recorded"),
+                {int(s.seed): s for s in record.per_seed if s.seed is not None},
+                {int(c.seed): c for c in record.curves if c.seed is not None}, dict(t.user_attrs.get("config") or {}))
+
+
+def pairs(default_url: str, variant_url: str, suffix: str) -> list[Pair]:
+    """Every variant study ``<base>-<suffix>`` with a finished seed, beside the default pass of
+    ``<base>``; SystemExit if a base study has no default pass."""
+    try:
+        default, variant = (open_storage(u, heartbeat=False, create=False, write=False)
+                            for u in (default_url, variant_url))
+    except StorageError as e:
+        raise SystemExit(f"variant: {e}") from None
+    out = []
+    for summary in sorted(optuna.get_all_study_summaries(variant), key=lambda s: s.study_name):
+        name = summary.study_name
+        if not name.endswith("-" + suffix):
+            continue
+        study = optuna.load_study(study_name=name, storage=variant)
+        done = [t for t in study.get_trials(deepcopy=False) if t.user_attrs.get("per_seed")]
+        if not done:
+            continue
+        trial = next((t for t in done if t.state is TrialState.COMPLETE), done[-1])
+        base_name = name.removesuffix("-" + suffix)
+        try:
+            base_trial = default_trial(default, base_name)
+        except KeyError:  # no such study
+            base_trial = None
+        if base_trial is None:
+            raise SystemExit(f"variant: {base_name!r} has no finished default pass in {default_url}")
+        base, var = _side(default, base_name, base_trial), _side(variant, name, trial.number)
+        out.append(Pair(base, var, tuple(dict_changes(base.config, var.config))))
+    return out
+
+
+def _steps(s: SeedResult) -> str:
+    return f"{s.n_tot / 1000:,.1f}k" if s.reached else f"missed (≥{float(s.value or s.n_tot) / 1000:,.1f}k)"
+
+
+def _best(c: SeedCurve | None) -> str:
+    if c is None:
+        return "-"
+    i = max(range(len(c.mean)), key=lambda k: c.mean[k])
+    return f"{c.mean[i]:.4g} ({c.steps[i] / 1000:.0f}k)"
+
+
+def _mean_value(side: Side, seeds: list[int]) -> float:
+    return math.fsum(float(side.seeds[s].value or side.seeds[s].n_tot) for s in seeds) / len(seeds)
+
+
+def report(rows: list[Pair], suffix: str) -> str:
+    lines = [f"# Variant `{suffix}` against Table I's default pass, seed for seed", "",
+             "Generated by `benchmarks/variant.py`. Steps: n_tot where the seed reached G_tar, else the "
+             "penalised count (n_exp + n_rol + budget); returns: the pretrained policy's (step 0), the "
+             "best evaluation (at its fine-tuning step) and the last.", ""]
+    for p in rows:
+        changes = "; ".join(f"`{c.key}` {json.dumps(c.recorded)} → {json.dumps(c.now)}" for c in p.changes) or "none"
+        cpu = (f"both on {p.base.cpu}, so a seed differs by the setting alone" if p.same_cpu else
+               f"**not the same CPU** (default pass: {p.base.cpu}; variant: {p.variant.cpu}): "
+               "the seeds differ by the machine too")
+        seeds = p.seeds
+        lines += [f"## {p.variant.study}", "",
+                  f"Against `{p.base.study}` trial {p.base.trial}. Configuration changes: {changes}. CPU: {cpu}. "
+                  f"G_tar {p.base.target:.4g}.", "",
+                  "| seed | steps, default | steps, variant | step 0, default | step 0, variant "
+                  "| best, default | best, variant | final, default | final, variant |",
+                  "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for s in seeds:
+            b, v = p.base.seeds[s], p.variant.seeds[s]
+            lines.append(f"| {s} | {_steps(b)} | {_steps(v)} | {b.pretrained_return or math.nan:.4g} | "
+                         f"{v.pretrained_return or math.nan:.4g} | {_best(p.base.curves.get(s))} | "
+                         f"{_best(p.variant.curves.get(s))} | {b.final_return:.4g} | {v.final_return:.4g} |")
+        if seeds:
+            reached = (sum(p.base.seeds[s].reached for s in seeds), sum(p.variant.seeds[s].reached for s in seeds))
+            lines += ["", f"Reached on {reached[0]} / {reached[1]} of {len(seeds)} seed(s); penalised mean steps "
+                      f"{_mean_value(p.base, seeds) / 1000:,.1f}k / {_mean_value(p.variant, seeds) / 1000:,.1f}k "
+                      "(default / variant)."]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def figure(rows: list[Pair], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(rows), figsize=(4.5 * len(rows), 3.4), squeeze=False)
+    for ax, p in zip(axes[0], rows):
+        for side, style in ((p.base, "-"), (p.variant, "--")):
+            for k, s in enumerate(p.seeds):
+                c = side.curves.get(s)
+                if c is not None:
+                    label = f"{'default' if side is p.base else 'variant'}, seed {s}"
+                    ax.plot([x / 1000 for x in c.steps], c.mean, style, color=f"C{k}", lw=1, label=label)
+        ax.axhline(p.base.target, color="k", lw=0.8, ls=":")
+        ax.set_title(p.variant.study, fontsize=9)
+        ax.set_xlabel("fine-tuning steps (k)")
+    axes[0][0].set_ylabel("evaluation return")
+    axes[0][-1].legend(fontsize=6)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--default", required=True, help="storage of Table I's default passes")
+    ap.add_argument("--variant", required=True, help="storage of the variant studies")
+    ap.add_argument("--suffix", required=True, help="the variant studies are <task>-<method>-SUFFIX")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--figure", type=Path)
+    args = ap.parse_args(argv)
+    rows = pairs(args.default, args.variant, args.suffix)
+    if not rows:
+        raise SystemExit(f"variant: no study named *-{args.suffix} with a finished seed in {args.variant}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(report(rows, args.suffix))
+    if args.figure is not None:
+        figure(rows, args.figure)
+    print(f"wrote {args.out}" + (f" and {args.figure}" if args.figure else ""))
+
+
+if __name__ == "__main__":
+    main()

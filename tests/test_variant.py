@@ -1,0 +1,72 @@
+"""benchmarks/variant.py on real storages: a default pass of AP on InvertedPendulum and the same
+pass again with one setting changed, each run by a real worker into its own SQLite file."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sqlite3
+from pathlib import Path
+
+import pytest
+from benchmark_scripts import load_script
+
+from acpstudy.study import create_study, run_worker
+
+load_script("drift")  # variant imports its neighbour drift, as a script run from benchmarks/ would
+variant = load_script("variant")
+
+
+def _set_cpu(path: Path, cpu: str) -> None:
+    """Rewrite the recorded CPU of every trial in the file (Optuna updates no finished trial)."""
+    with contextlib.closing(sqlite3.connect(path)) as db, db:
+        for trial_id, value in db.execute("SELECT trial_id, value_json FROM trial_user_attributes "
+                                          "WHERE key = 'provenance'").fetchall():
+            db.execute("UPDATE trial_user_attributes SET value_json = ? WHERE trial_id = ? AND key = 'provenance'",
+                       (json.dumps({**json.loads(value), "cpu": cpu}), trial_id))
+
+
+def test_a_variant_is_put_beside_its_default_pass_seed_for_seed(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
+    default, changed = tmp_path / "default.db", tmp_path / "variant.db"
+    common = {"budget": 256, "seeds": (0, 1), "eval.every": 128}
+    create_study("InvertedPendulum-v5-ap", quick_spec(**common), storage_url=f"sqlite:///{default}",
+                 cache_dir=cache_dir)
+    run_worker("InvertedPendulum-v5-ap", f"sqlite:///{default}", n_trials=1, cache_dir=cache_dir)
+    create_study("InvertedPendulum-v5-ap-lr", quick_spec(**common, **{"bc.learning_rate": 3e-4}),
+                 storage_url=f"sqlite:///{changed}", cache_dir=cache_dir)
+    run_worker("InvertedPendulum-v5-ap-lr", f"sqlite:///{changed}", n_trials=1, cache_dir=cache_dir)
+
+    (pair,) = variant.pairs(f"sqlite:///{default}", f"sqlite:///{changed}", "lr")
+    assert [c.key for c in pair.changes] == ["bc.learning_rate"]  # the one setting, nothing else
+    assert pair.same_cpu and pair.seeds == [0, 1]
+    out, fig = tmp_path / "out" / "variant.md", tmp_path / "out" / "curves.png"
+    variant.main(["--default", f"sqlite:///{default}", "--variant", f"sqlite:///{changed}", "--suffix", "lr",
+                  "--out", str(out), "--figure", str(fig)])
+    text = out.read_text()
+    assert "## InvertedPendulum-v5-ap-lr" in text and "`bc.learning_rate` 0.001 → 0.0003" in text
+    assert "so a seed differs by the setting alone" in text
+    rows = [line for line in text.splitlines() if line.startswith(("| 0 |", "| 1 |"))]
+    assert len(rows) == 2 and fig.stat().st_size > 0
+    assert "Reached on " in text and "of 2 seed(s)" in text
+
+    _set_cpu(changed, "another CPU (torch AVX512)")
+    (pair,) = variant.pairs(f"sqlite:///{default}", f"sqlite:///{changed}", "lr")
+    assert not pair.same_cpu
+    assert "**not the same CPU**" in variant.report([pair], "lr")
+
+
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
+    out = tmp_path / "variant.md"
+    missing = f"sqlite:///{tmp_path / 'missing.db'}"
+    with pytest.raises(SystemExit, match="^variant: no studies at"):
+        variant.main(["--default", missing, "--variant", missing, "--suffix", "x", "--out", str(out)])
+    assert not (tmp_path / "missing.db").exists()  # reading created no empty database
+
+    url = f"sqlite:///{tmp_path / 'v.db'}"
+    create_study("InvertedPendulum-v5-ap-x", quick_spec(budget=128), storage_url=url, cache_dir=cache_dir)
+    with pytest.raises(SystemExit, match="no study named \\*-x with a finished seed"):  # nothing ran yet
+        variant.main(["--default", url, "--variant", url, "--suffix", "x", "--out", str(out)])
+    run_worker("InvertedPendulum-v5-ap-x", url, n_trials=1, cache_dir=cache_dir)
+    with pytest.raises(SystemExit, match="'InvertedPendulum-v5-ap' has no finished default pass"):
+        variant.main(["--default", url, "--variant", url, "--suffix", "x", "--out", str(out)])
+    assert not out.exists()
