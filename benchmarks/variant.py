@@ -40,6 +40,7 @@ class Side:
     seeds: dict[int, SeedResult]
     curves: dict[int, SeedCurve]
     config: dict[str, Any]
+    parts: str = ""  #: a variant split over studies: each study and trial
 
     @property
     def target(self) -> float:
@@ -71,32 +72,62 @@ def _side(storage: Any, name: str, trial: int) -> Side:
                 {int(c.seed): c for c in record.curves if c.seed is not None}, dict(t.user_attrs.get("config") or {}))
 
 
+def _finished_trial(storage: Any, name: str) -> int | None:
+    """The study's COMPLETE trial with seeds, else its latest trial with a finished seed, or None."""
+    done = [t for t in optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False)
+            if t.user_attrs.get("per_seed")]
+    if not done:
+        return None
+    return next((t for t in done if t.state is TrialState.COMPLETE), done[-1]).number
+
+
+def _merge(name: str, parts: list[Side]) -> Side:
+    """One variant from the studies it was split over (seeds run by different workers); the first
+    part that has a seed gives it. SystemExit if the parts ran different configurations."""
+    if any(dict_changes(parts[0].config, p.config) for p in parts[1:]):
+        raise SystemExit(f"variant: the studies of {name!r} ran different configurations")
+    cpus = sorted({p.cpu for p in parts})
+    seeds: dict[int, SeedResult] = {}
+    curves: dict[int, SeedCurve] = {}
+    for p in parts:
+        for k, v in p.seeds.items():
+            seeds.setdefault(k, v)
+        for k, c in p.curves.items():
+            curves.setdefault(k, c)
+    label = " + ".join(f"{p.study} t{p.trial}" for p in parts)
+    return Side(name, parts[0].trial, cpus[0] if len(cpus) == 1 else "mixed: " + "; ".join(cpus),
+                seeds, curves, parts[0].config, label)
+
+
 def pairs(default_url: str, variant_url: str, suffix: str) -> list[Pair]:
-    """Every variant study ``<base>-<suffix>`` with a finished seed, beside the default pass of
-    ``<base>``; SystemExit if a base study has no default pass."""
+    """Every variant ``<base>-<suffix>`` with a finished seed, beside the default pass of ``<base>``.
+
+    A variant may be split over studies ``<base>-<suffix>`` and ``<base>-<suffix>.<part>`` (say, a
+    seed run by another worker: ``--seed-base 1 --seeds 1``). SystemExit if a base study has no
+    default pass."""
     try:
         default, variant = (open_storage(u, heartbeat=False, create=False, write=False)
                             for u in (default_url, variant_url))
     except StorageError as e:
         raise SystemExit(f"variant: {e}") from None
-    out = []
+    groups: dict[str, list[Side]] = {}
     for summary in sorted(optuna.get_all_study_summaries(variant), key=lambda s: s.study_name):
         name = summary.study_name
-        if not name.endswith("-" + suffix):
+        key = name if name.endswith("-" + suffix) else name.split(f"-{suffix}.")[0] + "-" + suffix
+        if not (name == key or name.startswith(key + ".")) or (trial := _finished_trial(variant, name)) is None:
             continue
-        study = optuna.load_study(study_name=name, storage=variant)
-        done = [t for t in study.get_trials(deepcopy=False) if t.user_attrs.get("per_seed")]
-        if not done:
-            continue
-        trial = next((t for t in done if t.state is TrialState.COMPLETE), done[-1])
-        base_name = name.removesuffix("-" + suffix)
+        groups.setdefault(key, []).append(_side(variant, name, trial))
+    out = []
+    for key, parts in groups.items():
+        var = _merge(key, parts)
+        base_name = key.removesuffix("-" + suffix)
         try:
             base_trial = default_trial(default, base_name)
         except KeyError:  # no such study
             base_trial = None
         if base_trial is None:
             raise SystemExit(f"variant: {base_name!r} has no finished default pass in {default_url}")
-        base, var = _side(default, base_name, base_trial), _side(variant, name, trial.number)
+        base = _side(default, base_name, base_trial)
         out.append(Pair(base, var, tuple(dict_changes(base.config, var.config))))
     return out
 
@@ -128,6 +159,7 @@ def report(rows: list[Pair], suffix: str) -> str:
                "the seeds differ by the machine too")
         seeds = p.seeds
         lines += [f"## {p.variant.study}", "",
+                  f"Runs: {p.variant.parts}.",
                   f"Against `{p.base.study}` trial {p.base.trial}. Configuration changes: {changes}. CPU: {cpu}. "
                   f"G_tar {p.base.target:.4g}.", "",
                   "| seed | steps, default | steps, variant | step 0, default | step 0, variant "

@@ -27,23 +27,26 @@ def _set_cpu(path: Path, cpu: str) -> None:
 
 
 def test_a_variant_is_put_beside_its_default_pass_seed_for_seed(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
+    """Its second seed ran as a study of its own (another worker): the two make one variant."""
     default, changed = tmp_path / "default.db", tmp_path / "variant.db"
-    common = {"budget": 256, "seeds": (0, 1), "eval.every": 128}
-    create_study("InvertedPendulum-v5-ap", quick_spec(**common), storage_url=f"sqlite:///{default}",
+    common = {"budget": 256, "eval.every": 128}
+    create_study("InvertedPendulum-v5-ap", quick_spec(seeds=(0, 1), **common), storage_url=f"sqlite:///{default}",
                  cache_dir=cache_dir)
     run_worker("InvertedPendulum-v5-ap", f"sqlite:///{default}", n_trials=1, cache_dir=cache_dir)
-    create_study("InvertedPendulum-v5-ap-lr", quick_spec(**common, **{"bc.learning_rate": 3e-4}),
-                 storage_url=f"sqlite:///{changed}", cache_dir=cache_dir)
-    run_worker("InvertedPendulum-v5-ap-lr", f"sqlite:///{changed}", n_trials=1, cache_dir=cache_dir)
+    for name, seed in (("InvertedPendulum-v5-ap-lr", 0), ("InvertedPendulum-v5-ap-lr.s1", 1)):
+        create_study(name, quick_spec(seeds=(seed,), **common, **{"bc.learning_rate": 3e-4}),
+                     storage_url=f"sqlite:///{changed}", cache_dir=cache_dir)
+        run_worker(name, f"sqlite:///{changed}", n_trials=1, cache_dir=cache_dir)
 
     (pair,) = variant.pairs(f"sqlite:///{default}", f"sqlite:///{changed}", "lr")
     assert [c.key for c in pair.changes] == ["bc.learning_rate"]  # the one setting, nothing else
     assert pair.same_cpu and pair.seeds == [0, 1]
+    assert pair.variant.parts == "InvertedPendulum-v5-ap-lr t0 + InvertedPendulum-v5-ap-lr.s1 t0"
     out, fig = tmp_path / "out" / "variant.md", tmp_path / "out" / "curves.png"
     variant.main(["--default", f"sqlite:///{default}", "--variant", f"sqlite:///{changed}", "--suffix", "lr",
                   "--out", str(out), "--figure", str(fig)])
     text = out.read_text()
-    assert "## InvertedPendulum-v5-ap-lr" in text and "`bc.learning_rate` 0.001 → 0.0003" in text
+    assert "## InvertedPendulum-v5-ap-lr\n" in text and "`bc.learning_rate` 0.001 → 0.0003" in text
     assert "so a seed differs by the setting alone" in text
     rows = [line for line in text.splitlines() if line.startswith(("| 0 |", "| 1 |"))]
     assert len(rows) == 2 and fig.stat().st_size > 0
@@ -68,5 +71,10 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path, quick_spec, ca
         variant.main(["--default", url, "--variant", url, "--suffix", "x", "--out", str(out)])
     run_worker("InvertedPendulum-v5-ap-x", url, n_trials=1, cache_dir=cache_dir)
     with pytest.raises(SystemExit, match="'InvertedPendulum-v5-ap' has no finished default pass"):
+        variant.main(["--default", url, "--variant", url, "--suffix", "x", "--out", str(out)])
+    create_study("InvertedPendulum-v5-ap-x.s1", quick_spec(budget=128, seeds=(1,), **{"bc.epochs": 5}),
+                 storage_url=url, cache_dir=cache_dir)
+    run_worker("InvertedPendulum-v5-ap-x.s1", url, n_trials=1, cache_dir=cache_dir)
+    with pytest.raises(SystemExit, match="the studies of 'InvertedPendulum-v5-ap-x' ran different configurations"):
         variant.main(["--default", url, "--variant", url, "--suffix", "x", "--out", str(out)])
     assert not out.exists()
