@@ -175,6 +175,12 @@ def report(rows: list[Pair], suffix: str) -> str:
             lines += ["", f"Reached on {reached[0]} / {reached[1]} of {len(seeds)} seed(s); penalised mean steps "
                       f"{_mean_value(p.base, seeds) / 1000:,.1f}k / {_mean_value(p.variant, seeds) / 1000:,.1f}k "
                       "(default / variant)."]
+            resumed = [f"seed {s} of the {name} at {', '.join(f'{x:,}' for x in side.seeds[s].resumed_at)} steps"
+                       for name, side in (("default pass", p.base), ("variant", p.variant))
+                       for s in seeds if side.seeds[s].resumed_at]
+            if resumed:  # a checkpoint's environments start new episodes: from there the pair is not exact
+                lines.append("Resumed from a checkpoint (from there on not the uninterrupted run): "
+                             + "; ".join(resumed) + ".")
         lines.append("")
     return "\n".join(lines)
 

@@ -17,13 +17,13 @@ load_script("drift")  # variant imports its neighbour drift, as a script run fro
 variant = load_script("variant")
 
 
-def _set_cpu(path: Path, cpu: str) -> None:
-    """Rewrite the recorded CPU of every trial in the file (Optuna updates no finished trial)."""
+def _edit(path: Path, key: str, edit) -> None:  # type: ignore[no-untyped-def]
+    """Rewrite user attribute ``key`` of every trial in the file (Optuna updates no finished trial)."""
     with contextlib.closing(sqlite3.connect(path)) as db, db:
         for trial_id, value in db.execute("SELECT trial_id, value_json FROM trial_user_attributes "
-                                          "WHERE key = 'provenance'").fetchall():
-            db.execute("UPDATE trial_user_attributes SET value_json = ? WHERE trial_id = ? AND key = 'provenance'",
-                       (json.dumps({**json.loads(value), "cpu": cpu}), trial_id))
+                                          "WHERE key = ?", (key,)).fetchall():
+            db.execute("UPDATE trial_user_attributes SET value_json = ? WHERE trial_id = ? AND key = ?",
+                       (json.dumps(edit(json.loads(value))), trial_id, key))
 
 
 def test_a_variant_is_put_beside_its_default_pass_seed_for_seed(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
@@ -50,12 +50,16 @@ def test_a_variant_is_put_beside_its_default_pass_seed_for_seed(tmp_path: Path, 
     assert "so a seed differs by the setting alone" in text
     rows = [line for line in text.splitlines() if line.startswith(("| 0 |", "| 1 |"))]
     assert len(rows) == 2 and fig.stat().st_size > 0
-    assert "Reached on " in text and "of 2 seed(s)" in text
+    assert "Reached on " in text and "of 2 seed(s)" in text and "Resumed" not in text
 
-    _set_cpu(changed, "another CPU (torch AVX512)")
+    _edit(changed, "provenance", lambda p: {**p, "cpu": "another CPU (torch AVX512)"})
+    _edit(changed, "per_seed", lambda seeds: [{**r, "resumed_at": [64]} if r["seed"] == 1 else r for r in seeds])
     (pair,) = variant.pairs(f"sqlite:///{default}", f"sqlite:///{changed}", "lr")
     assert not pair.same_cpu
-    assert "**not the same CPU**" in variant.report([pair], "lr")
+    text = variant.report([pair], "lr")
+    assert "**not the same CPU**" in text
+    assert ("Resumed from a checkpoint (from there on not the uninterrupted run): seed 1 of the variant at 64 "
+            "steps.") in text
 
 
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
