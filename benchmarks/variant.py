@@ -191,8 +191,12 @@ def figure(rows: list[Pair], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(rows), figsize=(4.5 * len(rows), 3.4), squeeze=False)
-    for ax, p in zip(axes[0], rows):
+    ncols = min(3, len(rows))
+    nrows = -(-len(rows) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.5 * ncols, 3.4 * nrows), squeeze=False)
+    for ax in axes.flat[len(rows):]:
+        ax.set_visible(False)
+    for ax, p in zip(axes.flat, rows):
         for side, style in ((p.base, "-"), (p.variant, "--")):
             for k, s in enumerate(p.seeds):
                 c = side.curves.get(s)
@@ -202,8 +206,9 @@ def figure(rows: list[Pair], path: Path) -> None:
         ax.axhline(p.base.target, color="k", lw=0.8, ls=":")
         ax.set_title(p.variant.study, fontsize=9)
         ax.set_xlabel("fine-tuning steps (k)")
-    axes[0][0].set_ylabel("evaluation return")
-    axes[0][-1].legend(fontsize=6)
+    for row in axes:
+        row[0].set_ylabel("evaluation return")
+    axes.flat[len(rows) - 1].legend(fontsize=6)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
