@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Iterable
 from pathlib import Path
 
 import optuna
 from optuna.trial import TrialState
 
 from acpstudy.provenance import collect_provenance
-from acpstudy.records import ABSENT
+from acpstudy.records import ABSENT, Change
 from acpstudy.storage import open_storage
 from acpstudy.study.replay import Replay, replay_trial
 from acpstudy.tasks import PAPER_TASKS
@@ -40,8 +41,13 @@ def default_trial(storage: object, name: str) -> int | None:
     return None
 
 
+def changes_text(changes: Iterable[Change]) -> str:
+    """Changed fields as "`key` recorded → now; ..." (``none`` without any)."""
+    return "; ".join(f"`{c.key}` {json.dumps(c.recorded)} → {json.dumps(c.now)}" for c in changes) or "none"
+
+
 def _changes(r: Replay) -> str:
-    return "; ".join(f"`{c.key}` {json.dumps(c.recorded)} → {json.dumps(c.now)}" for c in r.config_changes) or "none"
+    return changes_text(r.config_changes)
 
 
 def _versions(r: Replay) -> tuple[str, str, str]:

@@ -16,14 +16,13 @@ both side by side, with a figure of their curves.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import optuna
-from drift import default_trial
+from drift import changes_text, default_trial
 from optuna.trial import TrialState
 
 from acpstudy.records import Change, SeedCurve, SeedResult, TrialRecord, dict_changes
@@ -153,7 +152,7 @@ def report(rows: list[Pair], suffix: str) -> str:
              "penalised count (n_exp + n_rol + budget); returns: the pretrained policy's (step 0), the "
              "best evaluation (at its fine-tuning step) and the last.", ""]
     for p in rows:
-        changes = "; ".join(f"`{c.key}` {json.dumps(c.recorded)} → {json.dumps(c.now)}" for c in p.changes) or "none"
+        changes = changes_text(p.changes)
         cpu = (f"both on {p.base.cpu}, so a seed differs by the setting alone" if p.same_cpu else
                f"**not the same CPU** (default pass: {p.base.cpu}; variant: {p.variant.cpu}): "
                "the seeds differ by the machine too")
