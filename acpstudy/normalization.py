@@ -161,11 +161,23 @@ def wrap_vec_normalize(
     return vn
 
 
-def set_observation_statistics(venv: VecEnv, obs_rms: RunningMeanStd | None, *, freeze: bool = False) -> None:
+def set_observation_statistics(venv: VecEnv, obs_rms: RunningMeanStd | None, *, freeze: bool = False,
+                               weight: float | None = None) -> None:
     """Give a :func:`wrap_vec_normalize` env the observation statistics (frozen with ``freeze``);
-    nothing when it does not normalise observations or ``obs_rms`` is None."""
+    nothing when it does not normalise observations or ``obs_rms`` is None.
+
+    Statistics that keep updating weigh ``weight`` steps against the steps fine-tuning adds (None:
+    their own count). One demonstration episode weighs 1,000 steps; PPO's first 512 steps then move
+    them a third of the way to the policy's states, under an actor cloned on the old ones.
+    """
     if isinstance(venv, VecNormalize) and venv.norm_obs and obs_rms is not None:
-        venv.obs_rms = FrozenRunningMeanStd.of(obs_rms) if freeze else obs_rms.copy()  # type: ignore[assignment]
+        if freeze:
+            venv.obs_rms = FrozenRunningMeanStd.of(obs_rms)  # type: ignore[assignment]
+            return
+        rms = obs_rms.copy()
+        if weight is not None:
+            rms.count = float(weight)
+        venv.obs_rms = rms  # type: ignore[assignment]
 
 
 def rollout_normalizer(rollouts: Trajectories, obs_rms: RunningMeanStd | None, ppo: PPOConfig, *,

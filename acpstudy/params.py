@@ -68,6 +68,7 @@ _TOP = {
     "head_arch": Parameter("head_arch", tuple, "residual head hidden layers, e.g. 64 or 64,64"),
     "freeze_obs_stats": Parameter("freeze_obs_stats", bool, "keep pretraining's observation statistics"),
     "obs_min_std": Parameter("obs_min_std", float, "floor of the demonstration statistics' std"),
+    "obs_stats_weight": Parameter("obs_stats_weight", int, "steps the demonstration statistics weigh once they update"),
     "pirl_threshold": Parameter("pirl_threshold", float, "PIRL: relative value-loss change to unfreeze"),
     "pirl_window": Parameter("pirl_window", int, "PIRL: value losses averaged before comparing"),
     "pirl_patience": Parameter("pirl_patience", int, "PIRL: consecutive updates within the threshold"),

@@ -93,6 +93,7 @@ class PipelineConfig:
     residual: bool = True  #: ACP ablation switch
     head_arch: tuple[int, ...] | None = None  #: residual head's hidden layers (None: one, backbone-wide)
     freeze_obs_stats: bool = True  #: keep pretraining's observation statistics during fine-tuning
+    obs_stats_weight: int | None = None  #: steps updating demonstration statistics weigh (None: theirs)
     #: floor of the per-dimension std of the demonstration statistics (0: none; None: the task's)
     obs_min_std: float | None = None
     pirl_threshold: float = 0.1
@@ -126,6 +127,10 @@ class PipelineConfig:
             raise ConfigError(f"rollout_mode must be one of {', '.join(ROLLOUT_MODES)}, got {self.rollout_mode!r}")
         if self.obs_min_std is not None and not (math.isfinite(self.obs_min_std) and self.obs_min_std >= 0):
             raise ConfigError(f"obs_min_std must be a finite number >= 0, got {self.obs_min_std!r}")
+        if self.obs_stats_weight is not None:
+            check_positive_int("obs_stats_weight", self.obs_stats_weight)
+            if self.freeze_obs_stats:
+                raise ConfigError("obs_stats_weight weighs updating statistics; it needs freeze_obs_stats=false")
         if self.task.target_return is None:
             raise TaskError(f"{self.task.env_id} has no default target return ({self.task.target_note}); give one")
         if self.uses_extended_step_limit:
@@ -161,8 +166,7 @@ class PipelineConfig:
 
     @property
     def guard_config(self) -> GuardConfig:
-        """The guards in effect: the given ones, else the task's measured guards for the pretrained
-        methods and none for NP (PPO from scratch keeps the zoo's settings exactly)."""
+        """The guards in effect: the given ones, else the task's measured ones (none for NP)."""
         if self.guard is not None:
             return self.guard
         return self.task.guard if self.method.pretrained else GuardConfig.off()
@@ -210,6 +214,7 @@ class PipelineConfig:
             "head_arch": list(self.head_arch) if self.head_arch else None,
             "freeze_obs_stats": self.freeze_obs_stats,
             "obs_min_std": self.min_std,
+            **({"obs_stats_weight": self.obs_stats_weight} if self.obs_stats_weight is not None else {}),
             "pirl_threshold": self.pirl_threshold if self.method is Method.PIRL else None,
             "pirl_window": self.pirl_window if self.method is Method.PIRL else None,
             "pirl_patience": self.pirl_patience if self.method is Method.PIRL else None,
@@ -293,7 +298,8 @@ def run_pipeline(
         if (demos is not None and ppo.normalize_obs)
         else None
     )
-    set_observation_statistics(venv, obs_rms, freeze=config.freeze_obs_stats and method.pretrained)
+    set_observation_statistics(venv, obs_rms, freeze=config.freeze_obs_stats and method.pretrained,
+                               weight=config.obs_stats_weight)
 
     bc_report = None
     bc_cache_hit = False

@@ -14,6 +14,7 @@ from acpstudy.normalization import (
     Normalizer,
     observation_statistics,
     return_statistics,
+    set_observation_statistics,
     wrap_vec_normalize,
 )
 
@@ -112,3 +113,28 @@ def test_fine_tuning_env_keeps_obs_statistics_but_learns_the_return_scale() -> N
     np.testing.assert_array_equal(venv.obs_rms.mean, obs_rms.mean)
     np.testing.assert_array_equal(venv.obs_rms.var, obs_rms.var)
     assert venv.ret_rms.count > ret_rms.count  # the return statistic keeps updating
+
+
+
+@pytest.mark.parametrize("weight", [None, 100_000])
+def test_updating_statistics_weigh_the_given_steps(weight: int | None) -> None:
+    """Statistics that follow fine-tuning move towards its states by n / (weight + n): with their
+    own count (100 demonstration steps here) 51 steps move them a third of the way; weighed as
+    100,000 steps they barely move, so a cloned actor keeps the inputs it was trained on."""
+    ppo = PPOConfig(normalize_obs=True, normalize_reward=False)
+    demo = observation_statistics(np.random.default_rng(0).normal(5.0, 1.0, size=(100, 4)))
+    venv = wrap_vec_normalize(make_vec_env("InvertedPendulum-v5", n_envs=1, seed=0), ppo)
+    before = (demo.mean.copy(), demo.count)
+    set_observation_statistics(venv, demo, weight=weight)
+    assert isinstance(venv, VecNormalize)
+    venv.reset()
+    seen = [venv.get_original_obs()]
+    for _ in range(50):
+        venv.step(np.zeros((1, 1)))
+        seen.append(venv.get_original_obs())
+    k = float(weight or demo.count)
+    expected = (k * demo.mean + np.concatenate(seen).sum(axis=0)) / (k + len(seen))
+    np.testing.assert_allclose(venv.obs_rms.mean, expected, rtol=1e-9)
+    share = np.abs(venv.obs_rms.mean - demo.mean).max() / 5.0
+    assert (0.25 < share < 0.4) if weight is None else share < 0.001
+    assert (demo.mean == before[0]).all() and demo.count == before[1]  # the pipeline's own are not touched

@@ -113,10 +113,26 @@ def test_the_std_floor_reaches_fine_tuning(ip_task: TaskSpec, ip_expert: Expert,
     assert (demos.observations.var(axis=0) < 0.25).any()  # the floor did lift a dimension
 
 
+def test_updating_statistics_keep_the_given_weight_into_fine_tuning(ip_task: TaskSpec, ip_expert: Expert,
+                                                                     cache_dir: Path, tmp_path: Path) -> None:
+    config = PipelineConfig(task=ip_task.with_overrides(target_return=1e9), method="ap", seed=2,
+                            freeze_obs_stats=False, obs_stats_weight=10**6, **{**TINY, "budget": 32})
+    result = run_pipeline(config, cache_dir=cache_dir, expert=ip_expert, output_dir=tmp_path)
+    with (tmp_path / "vecnormalize.pkl").open("rb") as fh:
+        vn = pickle.load(fh)
+    assert 10**6 < vn.obs_rms.count <= 10**6 + 64  # the weight, plus the steps fine-tuning took
+    assert result.config["obs_stats_weight"] == 10**6
+    assert "obs_stats_weight" not in PipelineConfig(task=ip_task, method="ap").to_dict()  # old records still match
+
+
 def test_config_validation() -> None:
     task = get_task("InvertedPendulum-v5")
     with pytest.raises(ConfigError, match="obs_min_std must be a finite number >= 0"):
         PipelineConfig(task=task, method="ap", obs_min_std=-0.1)
+    with pytest.raises(ConfigError, match="it needs freeze_obs_stats=false"):
+        PipelineConfig(task=task, method="ap", obs_stats_weight=1000)
+    with pytest.raises(ConfigError, match="obs_stats_weight must be an integer >= 1"):
+        PipelineConfig(task=task, method="ap", freeze_obs_stats=False, obs_stats_weight=0)
     with pytest.raises(ConfigError, match="n_rol"):
         PipelineConfig(task=task, method="acp", n_rol=-1)
     with pytest.raises(ConfigError, match="tau must lie in"):
