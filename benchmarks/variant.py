@@ -145,7 +145,7 @@ def _best(c: SeedCurve | None) -> str:
 def _first(c: SeedCurve | None) -> str:
     """The first evaluation after fine-tuning began: how much of the pretrained start survived."""
     i = next((k for k, step in enumerate(c.steps) if step > 0), None) if c is not None else None
-    return "-" if c is None or i is None else f"{c.mean[i]:.4g} ({c.steps[i]:,})"
+    return "-" if c is None or i is None else f"{c.mean[i]:.4g} ({int(c.steps[i]):,})"
 
 
 def _mean_value(side: Side, seeds: list[int]) -> float:

@@ -51,7 +51,7 @@ def test_a_variant_is_put_beside_its_default_pass_seed_for_seed(tmp_path: Path, 
     rows = [line for line in text.splitlines() if line.startswith(("| 0 |", "| 1 |"))]
     assert len(rows) == 2 and fig.stat().st_size > 0
     curve = pair.variant.curves[0]  # "first": the first evaluation after fine-tuning began, at its step
-    assert curve.steps[0] == 0 and rows[0].split(" | ")[6] == f"{curve.mean[1]:.4g} ({curve.steps[1]:,})"
+    assert curve.steps[0] == 0 and rows[0].split(" | ")[6] == f"{curve.mean[1]:.4g} ({int(curve.steps[1])})"
     assert "Reached on " in text and "of 2 seed(s)" in text and "Resumed" not in text
 
     _edit(changed, "provenance", lambda p: {**p, "cpu": "another CPU (torch AVX512)"})
