@@ -167,8 +167,9 @@ def set_observation_statistics(venv: VecEnv, obs_rms: RunningMeanStd | None, *, 
     nothing when it does not normalise observations or ``obs_rms`` is None.
 
     Statistics that keep updating weigh ``weight`` steps against the steps fine-tuning adds (None:
-    their own count). One demonstration episode weighs 1,000 steps; PPO's first 512 steps then move
-    them a third of the way to the policy's states, under an actor cloned on the old ones.
+    their own count). HumanoidStandup's one demonstration episode weighs 1,000 steps, so PPO's first
+    512 steps move them a third of the way to the policy's states, under an actor cloned on the old
+    ones (benchmarks/results/obs_stats/).
     """
     if isinstance(venv, VecNormalize) and venv.norm_obs and obs_rms is not None:
         if freeze:
