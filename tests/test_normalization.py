@@ -115,7 +115,6 @@ def test_fine_tuning_env_keeps_obs_statistics_but_learns_the_return_scale() -> N
     assert venv.ret_rms.count > ret_rms.count  # the return statistic keeps updating
 
 
-
 @pytest.mark.parametrize("weight", [None, 100_000])
 def test_updating_statistics_weigh_the_given_steps(weight: int | None) -> None:
     """Statistics that follow fine-tuning move towards its states by n / (weight + n): with their
