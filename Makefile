@@ -46,11 +46,13 @@ main: install
 # The tests CI runs: everything but the slow tier, and of that the integration tests (real worker
 # processes on SQLite and PostgreSQL, the console script, ACP end to end on Hopper). PostgreSQL tests
 # run when ACPSTUDY_TEST_POSTGRES_URL is set (.ci/run sets it). `make test-all`: the slow tier too.
+# Both run in TEST_WORKERS pytest-xdist processes (2, this machine's cores; TEST_WORKERS=0: one process).
+TEST_WORKERS ?= 2
 test: install system-deps
-	$(BIN)/python -m pytest -q -ra --durations=25 -m "not slow or integration"
+	$(BIN)/python -m pytest -q -ra --durations=25 -n $(TEST_WORKERS) -m "not slow or integration"
 
 test-all: install system-deps
-	$(BIN)/python -m pytest -q -ra
+	$(BIN)/python -m pytest -q -ra -n $(TEST_WORKERS)
 
 # ruff, and mypy --strict on the package (strict = true in pyproject.toml); .ci/run runs it first.
 lint: install

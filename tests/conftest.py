@@ -1,4 +1,8 @@
-"""Shared fixtures: one thread per process, a session expert cache, a real InvertedPendulum expert."""
+"""Shared fixtures: one thread per process, a session expert cache, a real InvertedPendulum expert.
+
+`make test` runs the tests in two pytest-xdist processes; each trains its own session expert (about
+10 s). PostgreSQL tests of both processes share ACPSTUDY_TEST_POSTGRES_URL's database, each under its
+own study names; its Optuna schema is created once, before the processes start (see below)."""
 
 from __future__ import annotations
 
@@ -15,6 +19,22 @@ from acpstudy.tasks import TaskSpec, get_task
 
 torch.set_num_threads(1)
 os.environ.setdefault("ACPSTUDY_TORCH_THREADS", "1")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Create the Optuna schema of the test PostgreSQL database before any xdist process runs: two
+    processes creating it at once on a fresh server race on PostgreSQL's catalogue ("duplicate key
+    value violates unique constraint"). Only the controlling process (or a run without xdist) does."""
+    url = os.environ.get("ACPSTUDY_TEST_POSTGRES_URL")
+    if url and not hasattr(config, "workerinput"):
+        import optuna
+        import sqlalchemy.exc
+
+        try:
+            optuna.storages.RDBStorage(url).engine.dispose()
+        except sqlalchemy.exc.OperationalError as err:
+            raise pytest.UsageError(f"ACPSTUDY_TEST_POSTGRES_URL={url}: no PostgreSQL server answers "
+                                    f"({str(err.orig).strip().splitlines()[0]})") from None
 
 
 @pytest.fixture(scope="session")
