@@ -84,3 +84,54 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path, quick_spec, ca
     with pytest.raises(SystemExit, match="the studies of 'InvertedPendulum-v5-ap-x' ran different configurations"):
         variant.main(["--default", url, "--variant", url, "--suffix", "x", "--out", str(out)])
     assert not out.exists()
+
+
+substitute = load_script("substitute")
+
+
+def test_a_variant_s_cells_replace_its_task_s_in_table_one_s_means(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
+    """ACP and AP default passes of InvertedPendulum (a paper task), and AP again with another BC
+    learning rate: the means against AP are recomputed with the variant's AP cell, ACP's stays."""
+    default, changed = tmp_path / "default.db", tmp_path / "variant.db"
+    common = {"budget": 256, "eval.every": 128}
+    for method in ("ap", "acp"):
+        name = f"InvertedPendulum-v5-{method}"
+        create_study(name, quick_spec(method=method, **common), storage_url=f"sqlite:///{default}", cache_dir=cache_dir)
+        run_worker(name, f"sqlite:///{default}", n_trials=1, cache_dir=cache_dir)
+    create_study("InvertedPendulum-v5-ap-lr", quick_spec(**common, **{"bc.learning_rate": 3e-5}),
+                 storage_url=f"sqlite:///{changed}", cache_dir=cache_dir)
+    run_worker("InvertedPendulum-v5-ap-lr", f"sqlite:///{changed}", n_trials=1, cache_dir=cache_dir)
+
+    (pair,) = variant.pairs(f"sqlite:///{default}", f"sqlite:///{changed}", "lr")
+    cell = substitute.variant_result(pair)
+    assert (cell.task, cell.method, cell.budget) == ("InvertedPendulum-v5", "ap", 256)
+    assert cell.per_seed == (pair.variant.seeds[0],)
+    collection = substitute.collect(f"sqlite:///{default}")
+    after = substitute.substituted(collection, [cell])
+    assert after.results[("InvertedPendulum-v5", "ap")] is cell
+    assert after.results[("InvertedPendulum-v5", "acp")] is collection.results[("InvertedPendulum-v5", "acp")]
+    assert collection.results[("InvertedPendulum-v5", "ap")] is not cell  # the collection itself is kept
+
+    out = tmp_path / "sub.md"
+    substitute.main(["--default", f"sqlite:///{default}", "--variant", f"sqlite:///{changed}", "--suffix", "lr",
+                     "--task", "InvertedPendulum-v5", "--out", str(out)])
+    text = out.read_text()
+    acp = collection.results[("InvertedPendulum-v5", "acp")].penalised_mean()
+    old, new = collection.results[("InvertedPendulum-v5", "ap")].penalised_mean(), cell.penalised_mean()
+    assert acp is not None and old is not None and new is not None
+    (ap_row,) = [line for line in text.splitlines() if line.startswith("| AP |")]
+    assert ap_row.split(" | ")[3:5] == [f"{100 * (1 - acp / old):.1f}% (1)", f"{100 * (1 - acp / new):.1f}% (1)"]
+    assert "| ap | `InvertedPendulum-v5-ap`: " in text and "| `InvertedPendulum-v5-ap-lr t0`: " in text
+    with pytest.raises(SystemExit, match="^substitute: no Hopper-v5 study named \\*-lr with a finished seed"):
+        substitute.main(["--default", f"sqlite:///{default}", "--variant", f"sqlite:///{changed}", "--suffix", "lr",
+                         "--task", "Hopper-v5", "--out", str(tmp_path / "none.md")])
+    assert not (tmp_path / "none.md").exists()
+
+
+def test_substitute_names_what_it_cannot_replace(tmp_path: Path) -> None:
+    out = tmp_path / "sub.md"
+    empty = f"sqlite:///{tmp_path / 'empty.db'}"
+    with pytest.raises(SystemExit, match="^variant: no studies at"):
+        substitute.main(["--default", empty, "--variant", empty, "--suffix", "x", "--task", "Hopper-v5",
+                         "--out", str(out)])
+    assert not out.exists()
