@@ -182,7 +182,7 @@ def _section(config: PipelineConfig, section: str) -> Any:
 
 def read_param(config: PipelineConfig, name: str) -> Any:
     """The value of the named parameter in ``config`` (a ``PipelineConfig``); ``tau``, ``n_exp``,
-    ``obs_min_std`` and the ``ppo`` and ``guard`` sections are the values in effect (the task's
+    ``obs_min_std``, ``freeze_obs_stats`` and the ``ppo`` and ``guard`` sections are the values in effect (the task's
     or method's defaults where none is set)."""
     lookup(name)
     if name == "tau":
@@ -191,6 +191,8 @@ def read_param(config: PipelineConfig, name: str) -> Any:
         return config.expert_steps
     if name == "obs_min_std":
         return config.min_std
+    if name == "freeze_obs_stats":
+        return config.frozen_obs_stats
     if "." in name:
         section, field = name.split(".", 1)
         return getattr(_section(config, section), field)

@@ -92,7 +92,7 @@ class PipelineConfig:
     extended_step_limit: bool = True  #: ACP ablation switch
     residual: bool = True  #: ACP ablation switch
     head_arch: tuple[int, ...] | None = None  #: residual head's hidden layers (None: one, backbone-wide)
-    freeze_obs_stats: bool = True  #: keep pretraining's observation statistics during fine-tuning
+    freeze_obs_stats: bool | None = None  #: keep pretraining's observation statistics (None: the task's)
     obs_stats_weight: int | None = None  #: steps updating demonstration statistics weigh (None: theirs)
     #: floor of the per-dimension std of the demonstration statistics (0: none; None: the task's)
     obs_min_std: float | None = None
@@ -129,7 +129,7 @@ class PipelineConfig:
             raise ConfigError(f"obs_min_std must be a finite number >= 0, got {self.obs_min_std!r}")
         if self.obs_stats_weight is not None:
             check_positive_int("obs_stats_weight", self.obs_stats_weight)
-            if self.freeze_obs_stats:
+            if self.frozen_obs_stats:
                 raise ConfigError("obs_stats_weight weighs updating statistics; it needs freeze_obs_stats=false")
         if self.task.target_return is None:
             raise TaskError(f"{self.task.env_id} has no default target return ({self.task.target_note}); give one")
@@ -158,6 +158,11 @@ class PipelineConfig:
     @property
     def ppo_config(self) -> PPOConfig:
         return self.ppo if self.ppo is not None else self.task.ppo
+
+    @property
+    def frozen_obs_stats(self) -> bool:
+        """Whether fine-tuning keeps the demonstrations' statistics: the given choice, else the task's."""
+        return self.freeze_obs_stats if self.freeze_obs_stats is not None else self.task.freeze_obs_stats
 
     @property
     def min_std(self) -> float:
@@ -212,7 +217,7 @@ class PipelineConfig:
             "extended_step_limit": self.uses_extended_step_limit,
             "residual": self.uses_residual,
             "head_arch": list(self.head_arch) if self.head_arch else None,
-            "freeze_obs_stats": self.freeze_obs_stats,
+            "freeze_obs_stats": self.frozen_obs_stats,
             "obs_min_std": self.min_std,
             **({"obs_stats_weight": self.obs_stats_weight} if self.obs_stats_weight is not None else {}),
             "pirl_threshold": self.pirl_threshold if self.method is Method.PIRL else None,
@@ -262,13 +267,8 @@ def run_pipeline(
     obs_dim = spaces.flatdim(raw_venv.observation_space)
     act_dim = action_dim(raw_venv.action_space)  # a Discrete action is one number (its index)
 
-    policy_class, policy_kwargs = policy_spec(
-        ppo,
-        pretrained=method.pretrained,
-        residual=config.uses_residual,
-        log_std=config.bc.log_std,
-        head_arch=config.head_arch,
-    )
+    policy_class, policy_kwargs = policy_spec(ppo, pretrained=method.pretrained, residual=config.uses_residual,
+                                              log_std=config.bc.log_std, head_arch=config.head_arch)
     # Built now for its observation space (VecNormalize bounds it); its statistics are set below.
     venv = wrap_vec_normalize(raw_venv, ppo)
     policy = build_policy(policy_class, policy_kwargs, venv.observation_space, venv.action_space, seed=seeds["bc"])
@@ -293,12 +293,9 @@ def run_pipeline(
         if exp_auto is not None:
             auto["n_exp"] = exp_auto.to_dict()
 
-    obs_rms = (
-        observation_statistics(demos.observations, min_std=config.min_std)
-        if (demos is not None and ppo.normalize_obs)
-        else None
-    )
-    set_observation_statistics(venv, obs_rms, freeze=config.freeze_obs_stats and method.pretrained,
+    obs_rms = (observation_statistics(demos.observations, min_std=config.min_std)
+               if (demos is not None and ppo.normalize_obs) else None)
+    set_observation_statistics(venv, obs_rms, freeze=config.frozen_obs_stats and method.pretrained,
                                weight=config.obs_stats_weight)
 
     bc_report = None

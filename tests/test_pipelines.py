@@ -115,14 +115,31 @@ def test_the_std_floor_reaches_fine_tuning(ip_task: TaskSpec, ip_expert: Expert,
 
 def test_updating_statistics_keep_the_given_weight_into_fine_tuning(ip_task: TaskSpec, ip_expert: Expert,
                                                                      cache_dir: Path, tmp_path: Path) -> None:
-    config = PipelineConfig(task=ip_task.with_overrides(target_return=1e9), method="ap", seed=2,
-                            freeze_obs_stats=False, obs_stats_weight=10**6, **{**TINY, "budget": 32})
+    """The statistics update by the task's default (as HumanoidStandup's do), from the given weight."""
+    running = dataclasses.replace(ip_task.with_overrides(target_return=1e9), freeze_obs_stats=False)
+    config = PipelineConfig(task=running, method="ap", seed=2, obs_stats_weight=10**6, **{**TINY, "budget": 32})
     result = run_pipeline(config, cache_dir=cache_dir, expert=ip_expert, output_dir=tmp_path)
     with (tmp_path / "vecnormalize.pkl").open("rb") as fh:
         vn = pickle.load(fh)
     assert 10**6 < vn.obs_rms.count <= 10**6 + 64  # the weight, plus the steps fine-tuning took
-    assert result.config["obs_stats_weight"] == 10**6
+    assert result.config["obs_stats_weight"] == 10**6 and result.config["freeze_obs_stats"] is False
     assert "obs_stats_weight" not in PipelineConfig(task=ip_task, method="ap").to_dict()  # old records still match
+
+
+def test_humanoid_standup_fine_tunes_with_running_statistics_by_default() -> None:
+    from acpstudy.params import make_config, read_param
+
+    standup, hopper = get_task("HumanoidStandup-v5"), get_task("Hopper-v5")
+    assert not standup.freeze_obs_stats and hopper.freeze_obs_stats
+    assert PipelineConfig(task=standup, method="acp").to_dict()["freeze_obs_stats"] is False
+    assert PipelineConfig(task=standup, method="acp", freeze_obs_stats=True).to_dict()["freeze_obs_stats"] is True
+    assert PipelineConfig(task=hopper, method="acp").to_dict()["freeze_obs_stats"] is True
+    assert read_param(make_config(standup, "ap"), "freeze_obs_stats") is False
+    assert PipelineConfig(task=standup, method="ap", obs_stats_weight=1000).obs_stats_weight == 1000
+    with pytest.raises(ConfigError, match="it needs freeze_obs_stats=false"):
+        PipelineConfig(task=standup, method="ap", freeze_obs_stats=True, obs_stats_weight=1000)
+    # the task record names the setting only where it is not the default, so older records still match
+    assert standup.to_dict()["freeze_obs_stats"] is False and "freeze_obs_stats" not in hopper.to_dict()
 
 
 def test_config_validation() -> None:
