@@ -183,8 +183,8 @@ def _section(config: PipelineConfig, section: str) -> Any:
 
 def read_param(config: PipelineConfig, name: str) -> Any:
     """The value of the named parameter in ``config`` (a ``PipelineConfig``); ``tau``, ``n_exp``,
-    ``obs_min_std``, ``freeze_obs_stats`` and the ``ppo`` and ``guard`` sections are the values in effect (the task's
-    or method's defaults where none is set)."""
+    ``obs_min_std``, ``freeze_obs_stats`` and the ``ppo`` and ``guard`` sections are the values in
+    effect (the task's or method's defaults where none is set)."""
     lookup(name)
     if name == "tau":
         return config.tolerance
