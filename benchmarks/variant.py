@@ -25,6 +25,7 @@ import optuna
 from drift import changes_text, default_trial
 from optuna.trial import TrialState
 
+from acpstudy.methods import METHODS
 from acpstudy.records import Change, SeedCurve, SeedResult, TrialRecord, dict_changes
 from acpstudy.storage import StorageError, open_storage
 
@@ -98,6 +99,12 @@ def _merge(name: str, parts: list[Side]) -> Side:
                 seeds, curves, parts[0].config, label)
 
 
+def _is_default_pass_name(base: str, config: dict[str, Any]) -> bool:
+    """``base`` is ``<task>-<method>`` of the variant's own recorded task (any registered method)."""
+    env_id = str(config.get("task", {}).get("env_id", ""))
+    return base.startswith(env_id + "-") and base.removeprefix(env_id + "-") in METHODS
+
+
 def pairs(default_url: str, variant_url: str, suffix: str) -> list[Pair]:
     """Every variant ``<base>-<suffix>`` with a finished seed, beside the default pass of ``<base>``.
 
@@ -115,7 +122,10 @@ def pairs(default_url: str, variant_url: str, suffix: str) -> list[Pair]:
         key = name if name.endswith("-" + suffix) else name.split(f"-{suffix}.")[0] + "-" + suffix
         if not (name == key or name.startswith(key + ".")) or (trial := _finished_trial(variant, name)) is None:
             continue
-        groups.setdefault(key, []).append(_side(variant, name, trial))
+        side = _side(variant, name, trial)
+        if not _is_default_pass_name(key.removesuffix("-" + suffix), side.config):
+            continue  # another suffix that ends in this one: `x-obs-running-nores` is not a `nores` of `x-obs-running`
+        groups.setdefault(key, []).append(side)
     out = []
     for key, parts in groups.items():
         var = _merge(key, parts)

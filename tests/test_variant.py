@@ -33,7 +33,9 @@ def test_a_variant_is_put_beside_its_default_pass_seed_for_seed(tmp_path: Path, 
     create_study("InvertedPendulum-v5-ap", quick_spec(seeds=(0, 1), **common), storage_url=f"sqlite:///{default}",
                  cache_dir=cache_dir)
     run_worker("InvertedPendulum-v5-ap", f"sqlite:///{default}", n_trials=1, cache_dir=cache_dir)
-    for name, seed in (("InvertedPendulum-v5-ap-lr", 0), ("InvertedPendulum-v5-ap-lr.s1", 1)):
+    # the last: a variant of another suffix that ends in this one ("slow-lr"), not an "lr" of "...-ap-slow"
+    for name, seed in (("InvertedPendulum-v5-ap-lr", 0), ("InvertedPendulum-v5-ap-lr.s1", 1),
+                       ("InvertedPendulum-v5-ap-slow-lr", 0)):
         create_study(name, quick_spec(seeds=(seed,), **common, **{"bc.learning_rate": 3e-4}),
                      storage_url=f"sqlite:///{changed}", cache_dir=cache_dir)
         run_worker(name, f"sqlite:///{changed}", n_trials=1, cache_dir=cache_dir)
