@@ -21,12 +21,11 @@ from pathlib import Path
 
 from variant import Pair, pairs
 
+from acpstudy.methods import COMPARED, METHODS
 from acpstudy.reports.collect import Collection, MethodResult, collect
 from acpstudy.reports.paper import at_most_paper
 from acpstudy.reports.table import Table, table_one
 from acpstudy.tasks import PAPER_TASKS
-
-COMPARED = ("np", "ap", "pirl")
 
 
 def variant_result(p: Pair) -> MethodResult:
@@ -59,8 +58,8 @@ def _cell(r: MethodResult | None) -> str:
     return f"`{r.source}`: {r.n_reached} of {len(r.per_seed)} reached, penalised {steps}{strict}"
 
 
-def _mean(avg: Table, kind: str, x: str) -> str:
-    a = getattr(avg, kind)[x]
+def _mean(table: Table, kind: str, x: str) -> str:
+    a = getattr(table, kind)[x]
     return f"{a.mean:.1f}% ({len(a.values)})" if a.values else "n/a (0)"
 
 
@@ -78,7 +77,7 @@ def report(before: Table, after: Table, cells: list[MethodResult], task: str, su
     lines += ["", "| ACP against | paper's rule, Table I | with the variant | penalised, Table I | with the variant "
               "| some seed reached, Table I | with the variant |", "|---|---:|---:|---:|---:|---:|---:|"]
     for x in COMPARED:
-        lines.append(f"| {x.upper()} | {_mean(before, 'averages', x)} | {_mean(after, 'averages', x)} | "
+        lines.append(f"| {METHODS[x].label} | {_mean(before, 'averages', x)} | {_mean(after, 'averages', x)} | "
                      f"{_mean(before, 'penalised', x)} | {_mean(after, 'penalised', x)} | "
                      f"{_mean(before, 'penalised_measured', x)} | {_mean(after, 'penalised_measured', x)} |")
     count = [sum(at_most_paper(r) == "yes" for r in t.rows if r.task in PAPER_TASKS) for t in (before, after)]
@@ -95,13 +94,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--task", required=True, help="the task whose cells the variant replaces")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
+    if args.task not in PAPER_TASKS:
+        raise SystemExit(f"substitute: {args.task} is not one of the paper's 15 tasks")
     cells = [variant_result(p) for p in pairs(args.default, args.variant, args.suffix)
              if p.variant.config.get("task", {}).get("env_id") == args.task]
     if not cells:
         raise SystemExit(f"substitute: no {args.task} study named *-{args.suffix} with a finished seed "
                          f"in {args.variant}")
-    if args.task not in PAPER_TASKS:
-        raise SystemExit(f"substitute: {args.task} is not one of the paper's 15 tasks")
     collection = collect(args.default, tasks=PAPER_TASKS)
     before = table_one(collection, PAPER_TASKS)
     after = table_one(substituted(collection, cells), PAPER_TASKS)

@@ -136,4 +136,7 @@ def test_substitute_names_what_it_cannot_replace(tmp_path: Path) -> None:
     with pytest.raises(SystemExit, match="^variant: no studies at"):
         substitute.main(["--default", empty, "--variant", empty, "--suffix", "x", "--task", "Hopper-v5",
                          "--out", str(out)])
-    assert not out.exists()
+    with pytest.raises(SystemExit, match="^substitute: CartPole-v1 is not one of the paper's 15 tasks$"):
+        substitute.main(["--default", empty, "--variant", empty, "--suffix", "x", "--task", "CartPole-v1",
+                         "--out", str(out)])
+    assert not out.exists() and not (tmp_path / "empty.db").exists()
