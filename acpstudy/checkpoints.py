@@ -27,14 +27,18 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .errors import AcpStudyError
 from .fileio import replacing
 
-__all__ = ["CHECKPOINT_EVERY", "STATE_FILE", "CheckpointError", "Checkpointing", "checkpoint_dir", "config_key"]
+if TYPE_CHECKING:
+    from .pipelines import PipelineConfig
+
+__all__ = ["CHECKPOINT_EVERY", "STATE_FILE", "CheckpointError", "Checkpointing", "checkpoint_dir", "config_key",
+           "seed_checkpointing"]
 
 log = logging.getLogger(__name__)
 
@@ -110,6 +114,14 @@ def _one_line(exc: BaseException) -> str:
 def config_key(config: dict[str, Any]) -> str:
     """The hash that names one pipeline configuration's checkpoints (its seed included)."""
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def seed_checkpointing(config: PipelineConfig, root: str | os.PathLike[str],
+                       every: float = CHECKPOINT_EVERY) -> Checkpointing:
+    """Where the fine-tuning checkpoints of ``config`` (one seed) go below ``root``."""
+    described = config.to_dict()
+    return Checkpointing(checkpoint_dir(root, config.task.env_id, config.method.value, described),
+                         every_seconds=every, key=config_key(described))
 
 
 def checkpoint_dir(root: str | os.PathLike[str], env_id: str, method: str, config: dict[str, Any]) -> Path:

@@ -34,15 +34,25 @@ from typing import Any
 import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from . import checkpoints as ckpt
 from .config import EvalConfig, GuardConfig, PPOConfig, check_fraction, check_positive_int
 from .errors import ConfigError
 from .evaluation import Evaluation, VectorEvaluator, policy_actor
-from .normalization import Normalizer
+from .formatting import progress_bar
+from .normalization import Normalizer, renormalisation
 from .pirl import value_loss_converged
-from .policies import actor_parameters, backbone_parameters, grouped_optimizer, log_std_parameters, set_trainable
+from .policies import (
+    actor_parameters,
+    backbone_parameters,
+    grouped_optimizer,
+    log_std_parameters,
+    set_backbone_input,
+    set_trainable,
+)
+from .results import CurvePoint, UpdateStats
 
 __all__ = ["CurvePoint", "FineTuneConfig", "FineTunePPO", "FineTuneResult", "UpdateStats", "fine_tune",
            "value_loss_converged"]
@@ -69,6 +79,8 @@ class FineTuneConfig:
     pirl_window: int = 3  #: moving average of this many value losses
     pirl_patience: int = 3  #: consecutive updates the criterion must hold
     freeze_backbone: bool = False  #: residual architecture: keep the actor backbone frozen
+    #: the statistics the frozen backbone learned on, kept for it while fine-tuning's update (None: it sees PPO's)
+    backbone_obs_rms: RunningMeanStd | None = None
     guard: GuardConfig = field(default_factory=GuardConfig.off)
     #: With ``eval.screen``: the mean return the screen's episodes must reach for the full
     #: evaluation (the pipelines set it from ``eval.screen_at`` and the task's trivial return).
@@ -82,31 +94,6 @@ class FineTuneConfig:
         check_fraction("pirl_threshold", self.pirl_threshold, high=10.0)
         check_positive_int("pirl_window", self.pirl_window)
         check_positive_int("pirl_patience", self.pirl_patience)
-
-
-@dataclass(frozen=True)
-class CurvePoint:
-    """One evaluation: training steps so far, mean and std of the episode returns."""
-
-    steps: int
-    mean: float
-    std: float
-    eval_steps: int = 0  #: environment steps this evaluation took
-    screened: bool = False  #: only ``eval.screen`` episodes ran (their mean was below the screen's threshold)
-    pooled: float | None = None  #: mean over this evaluation and its ``eval.confirm`` batches, if they ran
-
-
-@dataclass(frozen=True)
-class UpdateStats:
-    """What one PPO update did (SB3's ``train/*`` values)."""
-
-    steps: int  #: training steps after the update
-    value_loss: float
-    explained_variance: float  #: of the critic's values at collection time vs the update's returns
-    approx_kl: float
-    epochs: int  #: epochs begun (SB3's count; fewer than ``n_epochs`` when ``target_kl`` stopped the update)
-    actor_trainable: bool
-    actor_learning_rate: float
 
 
 @dataclass(frozen=True)
@@ -166,6 +153,7 @@ class _Schedule:
         bar: Any,
     ) -> None:
         self.model, self.cfg, self.evaluator, self.reporter, self.bar = model, cfg, evaluator, reporter, bar
+        self.normalizer = normalizer
         policy = model.policy
         self.actor = policy_actor(policy, normalizer, deterministic=cfg.eval.deterministic)
         self.actor_params = [*actor_parameters(policy), *log_std_parameters(policy)]
@@ -198,6 +186,7 @@ class _Schedule:
 
     def restore(self, state: dict[str, Any], tensors: dict[str, Any]) -> None:
         ckpt.restore(self, state, tensors, CurvePoint, UpdateStats)
+        self._fix_backbone_input()  # from the statistics restored: those the saved update set it from
         self._apply_trainable()
         self.model.actor_lr_factor = self.cfg.guard.actor_lr_factor(self.actor_updates + 1)
         if self.bar is not None:
@@ -241,6 +230,13 @@ class _Schedule:
         if not self.cfg.guard.log_std_trainable:
             set_trainable(log_std_parameters(self.model.policy), False)
 
+    def _fix_backbone_input(self) -> None:
+        """Renormalise the backbone's input with ``cfg.backbone_obs_rms``, from the statistics PPO
+        normalises with now. Set once per update, so a rollout and the update on it agree."""
+        fixed, current = self.cfg.backbone_obs_rms, self.normalizer.obs_rms
+        if fixed is not None and current is not None:
+            set_backbone_input(self.model.policy, *renormalisation(current, fixed), clip=self.normalizer.clip_obs)
+
     def _frozen_phase_over(self) -> bool:
         if self.updates < self.cfg.guard.actor_frozen_updates:
             return False
@@ -278,6 +274,7 @@ class _Schedule:
     def after_update(self, model: FineTunePPO) -> None:
         steps = int(model.num_timesteps)
         self.updates += 1
+        self._fix_backbone_input()
         actor_trained = not self.frozen
         if self.bar is not None:
             self.bar.update(steps - self.bar.n)
@@ -349,7 +346,7 @@ def fine_tune(
     # The live statistics object: with frozen statistics it never changes, otherwise evaluation
     # sees what training currently normalises with.
     normalizer = Normalizer(obs_rms=obs_rms)
-    bar = _progress_bar(progress, cfg.budget)
+    bar = progress_bar(progress, cfg.budget, desc="fine-tune")
     schedule = _Schedule(model, cfg, evaluator, normalizer, reporter, bar)
     schedule.checkpointing = checkpointing
     saved = checkpointing.load() if checkpointing is not None and checkpointing.exists() else None
@@ -390,11 +387,3 @@ def fine_tune(
         resumed_at=tuple(schedule.resumed_at),
     )
     return result, model
-
-
-def _progress_bar(enabled: bool, total: int) -> Any:
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc="fine-tune", unit="step", dynamic_ncols=True, leave=False)

@@ -13,7 +13,7 @@ from .methods import PIRL
 if TYPE_CHECKING:  # annotations only: `study status` formats without importing torch
     from .pipelines import PipelineResult
 
-__all__ = ["EvaluationLines", "format_result", "format_status", "format_table"]
+__all__ = ["EvaluationLines", "format_result", "format_status", "format_table", "progress_bar"]
 
 
 def format_table(header: Sequence[str], rows: Sequence[Sequence[object]], *, align: str | None = None) -> str:
@@ -28,6 +28,15 @@ def format_table(header: Sequence[str], rows: Sequence[Sequence[object]], *, ali
         if k == 0:
             lines.append("  ".join("-" * w for w in widths))
     return "\n".join(lines)
+
+
+def progress_bar(enabled: bool, total: int, *, desc: str) -> Any:
+    """A tqdm bar of ``total`` steps, or None when not ``enabled``."""
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="step", dynamic_ncols=True, leave=False)
 
 
 def _cell(value: object) -> str:

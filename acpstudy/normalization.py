@@ -34,6 +34,7 @@ __all__ = [
     "FrozenRunningMeanStd",
     "Normalizer",
     "observation_statistics",
+    "renormalisation",
     "return_statistics",
     "wrap_vec_normalize",
 ]
@@ -75,6 +76,13 @@ def observation_statistics(observations: np.ndarray, *, min_std: float = 0.0) ->
     if min_std > 0:
         rms.var = np.maximum(rms.var, min_std**2)
     return rms
+
+
+def renormalisation(current: RunningMeanStd, fixed: RunningMeanStd) -> tuple[np.ndarray, np.ndarray]:
+    """``scale, shift`` that turn observations normalised with ``current`` into ones normalised with
+    ``fixed`` (before clipping): ``(o - m_c) / s_c * scale + shift == (o - m_f) / s_f``."""
+    s_current, s_fixed = np.sqrt(current.var + EPSILON), np.sqrt(fixed.var + EPSILON)
+    return s_current / s_fixed, (current.mean - fixed.mean) / s_fixed
 
 
 def return_statistics(

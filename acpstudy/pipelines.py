@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from .autosize import is_auto
 from .bc_cache import cached_behavioural_cloning
-from .checkpoints import CHECKPOINT_EVERY, Checkpointing, checkpoint_dir, config_key
+from .checkpoints import seed_checkpointing
 from .config import (
     AutoConfig,
     BCConfig,
@@ -92,6 +92,8 @@ class PipelineConfig:
     extended_step_limit: bool = True  #: ACP ablation switch
     residual: bool = True  #: ACP ablation switch
     head_arch: tuple[int, ...] | None = None  #: residual head's hidden layers (None: one, backbone-wide)
+    #: residual actor under running statistics: the frozen backbone keeps the demonstrations' ones
+    backbone_fixed_stats: bool = True
     freeze_obs_stats: bool | None = None  #: keep pretraining's observation statistics (None: the task's)
     obs_stats_weight: int | None = None  #: steps updating demonstration statistics weigh (None: theirs)
     #: floor of the per-dimension std of the demonstration statistics (0: none; None: the task's)
@@ -185,6 +187,12 @@ class PipelineConfig:
         return self.method is Method.ACP and self.residual
 
     @property
+    def renormalises_backbone(self) -> bool | None:
+        """Whether the residual backbone keeps the demonstration statistics; None where it cannot
+        differ (no residual actor, or statistics that stay the demonstrations')."""
+        return self.backbone_fixed_stats if self.uses_residual and not self.frozen_obs_stats else None
+
+    @property
     def tolerance(self) -> float | None:
         """τ: the given one, else 0.1 · r_max / (1 - γ) with the γ PPO uses (``ppo.gamma``)."""
         return self.tau if self.tau is not None else self.task.tau_for(self.ppo_config.gamma)
@@ -218,6 +226,7 @@ class PipelineConfig:
             "residual": self.uses_residual,
             "head_arch": list(self.head_arch) if self.head_arch else None,
             "freeze_obs_stats": self.frozen_obs_stats,
+            **({"backbone_fixed_stats": self.backbone_fixed_stats} if self.renormalises_backbone is not None else {}),
             "obs_min_std": self.min_std,
             **({"obs_stats_weight": self.obs_stats_weight} if self.obs_stats_weight is not None else {}),
             "pirl_threshold": self.pirl_threshold if self.method is Method.PIRL else None,
@@ -324,6 +333,7 @@ def run_pipeline(
         pirl_window=config.pirl_window,
         pirl_patience=config.pirl_patience,
         freeze_backbone=config.uses_residual,
+        backbone_obs_rms=obs_rms if config.renormalises_backbone else None,
         guard=config.guard_config,
         screen_threshold=screen_threshold(task, config.eval),
         far_threshold=far_threshold(task, config.eval),
@@ -376,14 +386,6 @@ def run_pipeline(
         _save_outputs(Path(output_dir), result, model, venv, demos)
     venv.close()
     return result
-
-
-def seed_checkpointing(config: PipelineConfig, root: str | os.PathLike[str],
-                       every: float = CHECKPOINT_EVERY) -> Checkpointing:
-    """Where the fine-tuning checkpoints of ``config`` (one seed) go below ``root``."""
-    described = config.to_dict()
-    return Checkpointing(checkpoint_dir(root, config.task.env_id, config.method.value, described),
-                         every_seconds=every, key=config_key(described))
 
 
 def _save_outputs(directory: Path, result: PipelineResult, model: Any, venv: Any, demos: Trajectories | None) -> None:

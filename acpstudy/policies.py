@@ -7,7 +7,9 @@ Residual architecture (paper, Sec. Residual Model Architecture): the actor is a 
 ``s -> z`` and a decision head MLP ``[z, s] -> latent``, followed by SB3's linear ``action_net``
 to the action mean (for a discrete action space: to the logits of a categorical head). BC trains
 all of it; during fine-tuning the backbone stays frozen, so the head keeps direct access to the
-observation through the residual connection.
+observation through the residual connection. Where fine-tuning's observation statistics move
+on from the demonstrations', the backbone can keep seeing observations normalised as it learned
+them (:func:`set_backbone_input`).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from collections.abc import Iterable
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.utils import ConstantSchedule
@@ -34,6 +37,7 @@ __all__ = [
     "grouped_optimizer",
     "log_std_parameters",
     "policy_spec",
+    "set_backbone_input",
     "set_trainable",
 ]
 
@@ -50,6 +54,10 @@ def _mlp(in_dim: int, widths: Iterable[int], activation: type[nn.Module]) -> tup
 class ResidualMlpExtractor(nn.Module):
     """SB3 ``MlpExtractor`` stand-in: residual actor (backbone + head) and a plain MLP critic."""
 
+    backbone_scale: th.Tensor
+    backbone_shift: th.Tensor
+    backbone_clip: th.Tensor
+
     def __init__(
         self,
         feature_dim: int,
@@ -64,12 +72,23 @@ class ResidualMlpExtractor(nn.Module):
         # The head sees the backbone's latent and, through the residual connection, the observation.
         self.head, self.latent_dim_pi = _mlp(backbone_dim + feature_dim, head_arch, activation_fn)
         self.value_net, self.latent_dim_vf = _mlp(feature_dim, vf_arch, activation_fn)
+        # What the backbone sees: clip(features * scale + shift); the identity until set_backbone_input.
+        self.register_buffer("backbone_scale", th.ones(feature_dim))
+        self.register_buffer("backbone_shift", th.zeros(feature_dim))
+        self.register_buffer("backbone_clip", th.tensor(float("inf")))
+
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:
+        # weights saved before these buffers existed leave them as they are (the identity, when fresh)
+        for name in ("backbone_scale", "backbone_shift", "backbone_clip"):
+            state_dict.setdefault(prefix + name, getattr(self, name).clone())
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         return self.forward_actor(features), self.forward_critic(features)
 
     def forward_actor(self, features: th.Tensor) -> th.Tensor:
-        latent: th.Tensor = self.head(th.cat([self.backbone(features), features], dim=-1))
+        seen = th.clamp(features * self.backbone_scale + self.backbone_shift, -self.backbone_clip, self.backbone_clip)
+        latent: th.Tensor = self.head(th.cat([self.backbone(seen), features], dim=-1))
         return latent
 
     def forward_critic(self, features: th.Tensor) -> th.Tensor:
@@ -156,6 +175,17 @@ def backbone_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
     """The residual actor's backbone (empty for a plain MLP actor)."""
     ex = policy.mlp_extractor
     return list(ex.backbone.parameters()) if isinstance(ex, ResidualMlpExtractor) else []
+
+
+def set_backbone_input(policy: ActorCriticPolicy, scale: np.ndarray, shift: np.ndarray, clip: float) -> None:
+    """Have the residual actor's backbone see ``clip(features * scale + shift, -clip, clip)``: with
+    :func:`acpstudy.normalization.renormalisation`, observations normalised with the statistics it
+    learned on while PPO's run. Nothing for a plain MLP actor."""
+    ex = policy.mlp_extractor
+    if isinstance(ex, ResidualMlpExtractor):
+        ex.backbone_scale.copy_(th.as_tensor(scale, dtype=th.float32))
+        ex.backbone_shift.copy_(th.as_tensor(shift, dtype=th.float32))
+        ex.backbone_clip.fill_(float(clip))
 
 
 def critic_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:

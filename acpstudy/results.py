@@ -9,10 +9,34 @@ from typing import Any
 
 import numpy as np
 
-from .finetune import CurvePoint, UpdateStats
 from .pretraining import FitReport
 
-__all__ = ["PipelineResult"]
+__all__ = ["CurvePoint", "PipelineResult", "UpdateStats"]
+
+
+@dataclass(frozen=True)
+class CurvePoint:
+    """One evaluation: training steps so far, mean and std of the episode returns."""
+
+    steps: int
+    mean: float
+    std: float
+    eval_steps: int = 0  #: environment steps this evaluation took
+    screened: bool = False  #: only ``eval.screen`` episodes ran (their mean was below the screen's threshold)
+    pooled: float | None = None  #: mean over this evaluation and its ``eval.confirm`` batches, if they ran
+
+
+@dataclass(frozen=True)
+class UpdateStats:
+    """What one PPO update did (SB3's ``train/*`` values)."""
+
+    steps: int  #: training steps after the update
+    value_loss: float
+    explained_variance: float  #: of the critic's values at collection time vs the update's returns
+    approx_kl: float
+    epochs: int  #: epochs begun (SB3's count; fewer than ``n_epochs`` when ``target_kl`` stopped the update)
+    actor_trainable: bool
+    actor_learning_rate: float
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,8 @@ def pytest_configure(config: pytest.Config) -> None:
         except sqlalchemy.exc.OperationalError as err:
             raise pytest.UsageError(f"ACPSTUDY_TEST_POSTGRES_URL={url}: no PostgreSQL server answers "
                                     f"({str(err.orig).strip().splitlines()[0]})") from None
+        except (sqlalchemy.exc.ArgumentError, KeyError, ValueError) as err:  # KeyError: "{...}" in the URL
+            raise pytest.UsageError(f"ACPSTUDY_TEST_POSTGRES_URL={url}: not a database URL ({err!r})") from None
 
 
 @pytest.fixture(scope="session")

@@ -12,8 +12,15 @@ from acpstudy.data import Trajectories
 from acpstudy.envs import make_vec_env
 from acpstudy.evaluation import VectorEvaluator
 from acpstudy.finetune import FineTuneConfig, FineTunePPO, fine_tune, value_loss_converged
-from acpstudy.normalization import Normalizer, observation_statistics, wrap_vec_normalize
-from acpstudy.policies import actor_parameters, backbone_parameters, build_policy, critic_parameters, policy_spec
+from acpstudy.normalization import Normalizer, observation_statistics, renormalisation, wrap_vec_normalize
+from acpstudy.policies import (
+    actor_parameters,
+    backbone_parameters,
+    build_policy,
+    critic_parameters,
+    policy_spec,
+    set_backbone_input,
+)
 from acpstudy.pretraining import behavioural_cloning
 from acpstudy.tasks import TaskSpec
 
@@ -317,3 +324,46 @@ def test_confirmation_is_checked_absent_from_a_record_while_off_and_kept_in_curv
     curve = SeedCurve(0, (0.0, 64.0), (1.0, 5.0), (0.1, 0.2), pooled=((1, 4.5),))
     assert SeedCurve.from_dict(curve.to_dict()) == curve
     assert "pooled" not in SeedCurve(0, (0.0,), (1.0,), (0.1,)).to_dict()
+
+
+def test_the_backbone_sees_its_own_statistics_while_ppos_run(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
+    """Statistics that update (HumanoidStandup's default): the frozen backbone's input is PPO's,
+    renormalised with the demonstration statistics it learned on, as of the last update."""
+    ppo, obs_rms = ip_task.ppo, observation_statistics(ip_demos.observations)
+    venv = wrap_vec_normalize(make_vec_env(ip_task.env_id, n_envs=1, seed=3), ppo, obs_rms=obs_rms)
+    cls, kwargs = policy_spec(ppo, pretrained=True, residual=True, log_std=-2.0)
+    policy = build_policy(cls, kwargs, venv.observation_space, venv.action_space, seed=0)
+    cfg = FineTuneConfig(target=1e9, budget=96, eval=SPARSE, freeze_backbone=True, backbone_obs_rms=obs_rms)
+    _, model = _run(ip_task, policy, kwargs, venv, ppo, cfg)
+    assert venv.obs_rms.count > obs_rms.count  # the statistics did move on
+    scale, shift = renormalisation(venv.obs_rms, obs_rms)
+    ex = model.policy.mlp_extractor
+    np.testing.assert_allclose(ex.backbone_scale.numpy(), scale, rtol=1e-6)
+    np.testing.assert_allclose(ex.backbone_shift.numpy(), shift, rtol=1e-6, atol=1e-7)
+    assert float(ex.backbone_clip) == 10.0 and not np.allclose(shift, 0.0)
+    # without backbone_obs_rms the backbone sees what PPO sees
+    venv = wrap_vec_normalize(make_vec_env(ip_task.env_id, n_envs=1, seed=3), ppo, obs_rms=obs_rms)
+    policy = build_policy(cls, kwargs, venv.observation_space, venv.action_space, seed=0)
+    _, model = _run(ip_task, policy, kwargs, venv, ppo, replace(cfg, backbone_obs_rms=None))
+    ex = model.policy.mlp_extractor
+    assert th.equal(ex.backbone_scale, th.ones(4)) and th.equal(ex.backbone_shift, th.zeros(4))
+
+
+def test_the_backbone_input_is_the_identity_until_set(ip_task: TaskSpec) -> None:
+    venv = make_vec_env(ip_task.env_id, n_envs=1, seed=0)
+    cls, kwargs = policy_spec(ip_task.ppo, pretrained=True, residual=True, log_std=-2.0)
+    policy = build_policy(cls, kwargs, venv.observation_space, venv.action_space, seed=0)
+    ex = policy.mlp_extractor
+    x = th.linspace(-50.0, 50.0, 4 * 7).reshape(7, 4)  # beyond VecNormalize's clip: not clipped here
+    with th.no_grad():
+        assert th.equal(ex.forward_actor(x), ex.head(th.cat([ex.backbone(x), x], dim=-1)))
+        set_backbone_input(policy, np.full(4, 2.0), np.full(4, 1.0), clip=10.0)
+        assert th.equal(ex.forward_actor(x), ex.head(th.cat([ex.backbone(th.clamp(2 * x + 1, -10, 10)), x], dim=-1)))
+    saved = policy.state_dict()
+    fresh = build_policy(cls, kwargs, venv.observation_space, venv.action_space, seed=1)
+    fresh.load_state_dict(saved, strict=True)  # the setting travels with the weights (model.zip)
+    assert th.equal(fresh.mlp_extractor.backbone_shift, th.ones(4))
+    older = {k: v for k, v in saved.items() if "backbone_" not in k.split(".")[-1]}  # saved before the buffers
+    fresh.load_state_dict(older, strict=True)
+    assert th.equal(fresh.mlp_extractor.backbone_scale, th.full((4,), 2.0))  # left as they were
+    venv.close()

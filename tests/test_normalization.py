@@ -13,6 +13,7 @@ from acpstudy.normalization import (
     FrozenRunningMeanStd,
     Normalizer,
     observation_statistics,
+    renormalisation,
     return_statistics,
     set_observation_statistics,
     wrap_vec_normalize,
@@ -137,3 +138,16 @@ def test_updating_statistics_weigh_the_given_steps(weight: int | None) -> None:
     share = np.abs(venv.obs_rms.mean - demo.mean).max() / 5.0
     assert (0.25 < share < 0.4) if weight is None else share < 0.001
     assert (demo.mean == before[0]).all() and demo.count == before[1]  # the pipeline's own are not touched
+
+
+def test_renormalisation_turns_one_normalisation_into_another() -> None:
+    rng = np.random.default_rng(0)
+    current, fixed = RunningMeanStd(shape=(5,)), RunningMeanStd(shape=(5,))
+    current.update(rng.normal(3.0, 2.0, size=(500, 5)))
+    fixed.update(rng.normal(-1.0, 0.5, size=(500, 5)))
+    obs = rng.normal(0.5, 1.0, size=(50, 5))  # within ten stds of both: nothing clipped
+    scale, shift = renormalisation(current, fixed)
+    renormalised = Normalizer(obs_rms=current).observations(obs) * scale + shift
+    np.testing.assert_allclose(renormalised, Normalizer(obs_rms=fixed).observations(obs), rtol=1e-5, atol=1e-5)
+    same_scale, same_shift = renormalisation(fixed, fixed)
+    assert np.array_equal(same_scale, np.ones(5)) and np.array_equal(same_shift, np.zeros(5))

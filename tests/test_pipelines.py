@@ -140,6 +140,30 @@ def test_humanoid_standup_fine_tunes_with_running_statistics_by_default() -> Non
         PipelineConfig(task=standup, method="ap", freeze_obs_stats=True, obs_stats_weight=1000)
     # the task record names the setting only where it is not the default, so older records still match
     assert standup.to_dict()["freeze_obs_stats"] is False and "freeze_obs_stats" not in hopper.to_dict()
+    # the residual backbone's own statistics: recorded only where they can differ from PPO's
+    assert PipelineConfig(task=standup, method="acp").to_dict()["backbone_fixed_stats"] is True
+    unfixed = make_config(standup, "acp", params={"backbone_fixed_stats": False})
+    assert read_param(unfixed, "backbone_fixed_stats") is False
+    for config in (PipelineConfig(task=hopper, method="acp"), PipelineConfig(task=standup, method="ap"),
+                   PipelineConfig(task=standup, method="acp", residual=False),
+                   PipelineConfig(task=standup, method="acp", freeze_obs_stats=True)):
+        assert "backbone_fixed_stats" not in config.to_dict()
+
+
+@pytest.mark.parametrize("fixed", [True, False])
+def test_acps_backbone_keeps_the_demonstration_statistics_where_ppos_run(
+    fixed: bool, ip_task: TaskSpec, ip_expert: Expert, cache_dir: Path, tmp_path: Path
+) -> None:
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    running = dataclasses.replace(ip_task.with_overrides(target_return=1e9), freeze_obs_stats=False)
+    config = PipelineConfig(task=running, method="acp", seed=2, backbone_fixed_stats=fixed, **{**TINY, "budget": 64})
+    result = run_pipeline(config, cache_dir=cache_dir, expert=ip_expert, output_dir=tmp_path)
+    assert result.config["backbone_fixed_stats"] is fixed
+    policy = load_from_zip_file(tmp_path / "model.zip")[1]["policy"]
+    scale, shift = policy["mlp_extractor.backbone_scale"], policy["mlp_extractor.backbone_shift"]
+    identity = bool((scale == 1).all() and (shift == 0).all())
+    assert identity is not fixed  # the saved model carries what its backbone sees
 
 
 def test_config_validation() -> None:
