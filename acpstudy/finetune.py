@@ -17,7 +17,8 @@ per-parameter-group learning rate (the actor's may differ from the critic's and 
   no evaluation runs then.
 * Guards (:class:`~acpstudy.config.GuardConfig`): SB3's ``target_kl`` and
   ``normalize_advantage``, the actor's learning rate scaled and warmed up, a fixed log-std.
-* ACP with the residual architecture: the actor backbone stays frozen throughout.
+* ACP with the residual architecture: the actor backbone stays frozen throughout and, under
+  running statistics, sees observations normalised with the demonstrations' (``backbone_obs_rms``).
 
 PIRL's convergence rule (a moving average of the value losses): :mod:`acpstudy.pirl`.
 """
@@ -79,7 +80,7 @@ class FineTuneConfig:
     pirl_window: int = 3  #: moving average of this many value losses
     pirl_patience: int = 3  #: consecutive updates the criterion must hold
     freeze_backbone: bool = False  #: residual architecture: keep the actor backbone frozen
-    #: the statistics the frozen backbone learned on, kept for it while fine-tuning's update (None: it sees PPO's)
+    #: the statistics the frozen backbone learned on, kept for it while fine-tuning's move (None: it sees PPO's)
     backbone_obs_rms: RunningMeanStd | None = None
     guard: GuardConfig = field(default_factory=GuardConfig.off)
     #: With ``eval.screen``: the mean return the screen's episodes must reach for the full
