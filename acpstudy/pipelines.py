@@ -187,10 +187,9 @@ class PipelineConfig:
         return self.method is Method.ACP and self.residual
 
     @property
-    def renormalises_backbone(self) -> bool | None:
-        """Whether the residual backbone keeps the demonstration statistics; None where it cannot
-        differ (no residual actor, or statistics that stay the demonstrations')."""
-        return self.backbone_fixed_stats if self.uses_residual and not self.frozen_obs_stats else None
+    def backbone_stats_matter(self) -> bool:
+        """Whether ``backbone_fixed_stats`` can change anything: a residual actor under running statistics."""
+        return self.uses_residual and not self.frozen_obs_stats
 
     @property
     def tolerance(self) -> float | None:
@@ -226,7 +225,7 @@ class PipelineConfig:
             "residual": self.uses_residual,
             "head_arch": list(self.head_arch) if self.head_arch else None,
             "freeze_obs_stats": self.frozen_obs_stats,
-            **({"backbone_fixed_stats": self.backbone_fixed_stats} if self.renormalises_backbone is not None else {}),
+            **({"backbone_fixed_stats": self.backbone_fixed_stats} if self.backbone_stats_matter else {}),
             "obs_min_std": self.min_std,
             **({"obs_stats_weight": self.obs_stats_weight} if self.obs_stats_weight is not None else {}),
             "pirl_threshold": self.pirl_threshold if self.method is Method.PIRL else None,
@@ -333,7 +332,7 @@ def run_pipeline(
         pirl_window=config.pirl_window,
         pirl_patience=config.pirl_patience,
         freeze_backbone=config.uses_residual,
-        backbone_obs_rms=obs_rms if config.renormalises_backbone else None,
+        backbone_obs_rms=obs_rms if config.backbone_stats_matter and config.backbone_fixed_stats else None,
         guard=config.guard_config,
         screen_threshold=screen_threshold(task, config.eval),
         far_threshold=far_threshold(task, config.eval),

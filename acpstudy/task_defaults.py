@@ -18,8 +18,8 @@ OBS_MIN_STD = {"InvertedDoublePendulum": 0.1, "Pusher": 0.1}
 # demonstrations' frozen ones, measured seed for seed on the default passes' seeds 0-2
 # (benchmarks/results/obs_stats/): on HumanoidStandup frozen statistics of the one demonstration
 # episode keep every pretrained method from G_tar (AP, PIRL and ACP 0 of 3 each; every frozen run
-# there, floored or not, peaks below it); running ones reach: AP on 3 of 3, PIRL 2, ACP 1 (ACP
-# without its residual actor, whose frozen backbone learned on the demonstrations' statistics: 3).
+# there, floored or not, peaks below it); running ones reach: AP on 3 of 3, PIRL 2, ACP 2 with its
+# frozen backbone kept on the demonstrations' statistics (1 with it on PPO's; without the residual actor 3).
 # Running statistics erase BC's start there within 512 steps, but that start is the untrained
 # policy's return. On Pusher, Ant and Humanoid they change no more than the seeds do: frozen stays.
 RUNNING_OBS_STATS = frozenset({"HumanoidStandup"})
