@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -105,15 +106,25 @@ def _is_default_pass_name(base: str, config: dict[str, Any]) -> bool:
     return base.startswith(env_id + "-") and base.removeprefix(env_id + "-") in METHODS
 
 
-def pairs(default_url: str, variant_url: str, suffix: str) -> list[Pair]:
+def _default_pass(storage: object, name: str) -> int | None:
+    """The finished default-pass trial of study ``name`` in ``storage``; None if none (or no study)."""
+    try:
+        return default_trial(storage, name)
+    except KeyError:
+        return None
+
+
+def pairs(default_urls: str | Sequence[str], variant_url: str, suffix: str) -> list[Pair]:
     """Every variant ``<base>-<suffix>`` with a finished seed, beside the default pass of ``<base>``.
 
     A variant may be split over studies ``<base>-<suffix>`` and ``<base>-<suffix>.<part>`` (say, a
-    seed run by another worker: ``--seed-base 1 --seeds 1``). SystemExit if a base study has no
-    default pass."""
+    seed run by another worker: ``--seed-base 1 --seeds 1``). The default pass is looked up in each
+    of ``default_urls`` in turn, the first storage that has one wins (Table I's storage beside an
+    archive of passes it no longer holds, say). SystemExit if a base study has no default pass."""
+    urls = [default_urls] if isinstance(default_urls, str) else list(default_urls)
     try:
-        default, variant = (open_storage(u, heartbeat=False, create=False, write=False)
-                            for u in (default_url, variant_url))
+        defaults = [open_storage(u, heartbeat=False, create=False, write=False) for u in urls]
+        variant = open_storage(variant_url, heartbeat=False, create=False, write=False)
     except StorageError as e:
         raise SystemExit(f"variant: {e}") from None
     groups: dict[str, list[Side]] = {}
@@ -130,13 +141,11 @@ def pairs(default_url: str, variant_url: str, suffix: str) -> list[Pair]:
     for key, parts in groups.items():
         var = _merge(key, parts)
         base_name = key.removesuffix("-" + suffix)
-        try:
-            base_trial = default_trial(default, base_name)
-        except KeyError:  # no such study
-            base_trial = None
-        if base_trial is None:
-            raise SystemExit(f"variant: {base_name!r} has no finished default pass in {default_url}")
-        base = _side(default, base_name, base_trial)
+        found = next(((storage, trial) for storage in defaults
+                      if (trial := _default_pass(storage, base_name)) is not None), None)
+        if found is None:
+            raise SystemExit(f"variant: {base_name!r} has no finished default pass in {' or '.join(urls)}")
+        base = _side(found[0], base_name, found[1])
         out.append(Pair(base, var, tuple(dict_changes(base.config, var.config))))
     return out
 
@@ -235,7 +244,9 @@ def figure(rows: list[Pair], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--default", required=True, help="storage of Table I's default passes")
+    ap.add_argument("--default", required=True, action="append",
+                    help="storage of Table I's default passes; again for another storage to look in "
+                         "after it (an archive of passes Table I no longer holds)")
     ap.add_argument("--variant", required=True, help="storage of the variant studies")
     ap.add_argument("--suffix", required=True, help="the variant studies are <task>-<method>-SUFFIX")
     ap.add_argument("--out", type=Path, required=True)

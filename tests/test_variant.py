@@ -44,9 +44,12 @@ def test_a_variant_is_put_beside_its_default_pass_seed_for_seed(tmp_path: Path, 
     assert [c.key for c in pair.changes] == ["bc.learning_rate"]  # the one setting, nothing else
     assert pair.same_cpu and pair.seeds == [0, 1]
     assert pair.variant.parts == "InvertedPendulum-v5-ap-lr t0 + InvertedPendulum-v5-ap-lr.s1 t0"
+    # a default pass is looked up in each --default in turn: the variant's storage holds none, the next does
+    (found,) = variant.pairs([f"sqlite:///{changed}", f"sqlite:///{default}"], f"sqlite:///{changed}", "lr")
+    assert (found.base.study, found.base.trial, found.base.seeds) == (pair.base.study, pair.base.trial, pair.base.seeds)
     out, fig = tmp_path / "out" / "variant.md", tmp_path / "out" / "curves.png"
-    variant.main(["--default", f"sqlite:///{default}", "--variant", f"sqlite:///{changed}", "--suffix", "lr",
-                  "--out", str(out), "--figure", str(fig)])
+    variant.main(["--default", f"sqlite:///{changed}", "--default", f"sqlite:///{default}",
+                  "--variant", f"sqlite:///{changed}", "--suffix", "lr", "--out", str(out), "--figure", str(fig)])
     text = out.read_text()
     assert "## InvertedPendulum-v5-ap-lr\n" in text and "`bc.learning_rate` 0.001 → 0.0003" in text
     assert "so a seed differs by the setting alone" in text
@@ -78,8 +81,8 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path, quick_spec, ca
     with pytest.raises(SystemExit, match="no study named \\*-x with a finished seed"):  # nothing ran yet
         variant.main(["--default", url, "--variant", url, "--suffix", "x", "--out", str(out)])
     run_worker("InvertedPendulum-v5-ap-x", url, n_trials=1, cache_dir=cache_dir)
-    with pytest.raises(SystemExit, match="'InvertedPendulum-v5-ap' has no finished default pass"):
-        variant.main(["--default", url, "--variant", url, "--suffix", "x", "--out", str(out)])
+    with pytest.raises(SystemExit, match=f"'InvertedPendulum-v5-ap' has no finished default pass in {url} or {url}$"):
+        variant.main(["--default", url, "--default", url, "--variant", url, "--suffix", "x", "--out", str(out)])
     create_study("InvertedPendulum-v5-ap-x.s1", quick_spec(budget=128, seeds=(1,), **{"bc.epochs": 5}),
                  storage_url=url, cache_dir=cache_dir)
     run_worker("InvertedPendulum-v5-ap-x.s1", url, n_trials=1, cache_dir=cache_dir)
