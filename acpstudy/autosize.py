@@ -3,7 +3,7 @@
 The paper leaves open how much expert or rollout data ACP needs ("there is no clear method to
 determine the required amount of expert or rollout data"). The rule here is progressive
 sampling with a paired held-out test. Round ``k`` grows the data to ``s_k`` steps (``s_1`` the
-start, ``s_{k+1} = growth * s_k``, :meth:`~acpstudy.config.AutoConfig.sizes`). Then the fit on
+start, ``s_{k+1} = growth * s_k``, :meth:`~acpstudy.auto_config.AutoConfig.sizes`). Then the fit on
 the first ``s_{k-1}`` steps and the fit one round earlier, on the first ``s_{k-2}``, are both
 scored on the steps of round ``k``, which neither has seen (a round without two fits before it,
 the first two among them, is not judged):
@@ -42,8 +42,9 @@ import numpy as np
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 
+from .auto_config import AutoConfig
 from .bc_cache import cached_behavioural_cloning
-from .config import AutoConfig, BCConfig, CriticConfig, PPOConfig
+from .config import BCConfig, CriticConfig, PPOConfig
 from .data import Trajectories
 from .evaluation import VectorEvaluator, policy_actor
 from .normalization import Normalizer, observation_statistics, rollout_normalizer

@@ -78,9 +78,11 @@ class VectorEvaluator:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def evaluate(self, actor: Actor, *, screen: int = 0, threshold: float = -np.inf, repeat: int = 0) -> Evaluation:
+    def evaluate(self, actor: Actor, *, screen: int = 0, threshold: float = -np.inf, repeat: int = 0,
+                 target: float = np.inf, z: float = 0.0) -> Evaluation:
         """All episodes; with ``screen`` = k > 0 the first k first, and the others only if the
-        mean of those k reaches ``threshold`` (else the evaluation is ``screened``: k returns).
+        mean of those k reaches ``threshold`` and, with ``z`` > 0, ``target`` lies within ``z``
+        standard errors above it (else the evaluation is ``screened``: k returns).
 
         ``repeat`` = j > 0 runs fresh episodes for the last call instead of a new call: their
         seeds come from (``seed``, last call, j), so the calls after it keep the initial states
@@ -100,7 +102,10 @@ class VectorEvaluator:
         first = range(screen) if screen else range(self.n_episodes)
         self._run(actor, first, seeds, returns, lengths)
         if screen and screen < self.n_episodes:
-            if float(np.mean(returns[:screen])) < threshold:
+            head = returns[:screen]
+            mean = float(np.mean(head))
+            out_of_reach = z > 0 and mean + z * float(np.std(head, ddof=1)) / np.sqrt(screen) < target
+            if mean < threshold or out_of_reach:
                 return Evaluation(returns=tuple(float(r) for r in returns[:screen]),
                                   lengths=tuple(int(n) for n in lengths[:screen]), screened=True)
             self._run(actor, range(screen, self.n_episodes), seeds, returns, lengths)

@@ -198,7 +198,8 @@ class _Schedule:
         ``full``; G_tar is judged only on a full evaluation."""
         t0 = time.perf_counter()
         screen = 0 if full else self.cfg.eval.screen
-        ev = self.evaluator.evaluate(self.actor, screen=screen, threshold=self.cfg.screen_threshold)
+        ev = self.evaluator.evaluate(self.actor, screen=screen, threshold=self.cfg.screen_threshold,
+                                     target=self.cfg.target, z=self.cfg.eval.screen_z)
         candidate = not ev.screened and ev.mean >= self.cfg.target and self.reached_at is None
         pooled = (self.evaluator.confirm(self.actor, ev, self.cfg.eval.confirm)
                   if candidate and self.cfg.eval.confirm else None)

@@ -13,7 +13,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from .config import AutoConfig, BCConfig, CriticConfig, EvalConfig, GuardConfig, PPOConfig
+from .auto_config import AutoConfig
+from .config import BCConfig, CriticConfig, EvalConfig, GuardConfig, PPOConfig
 from .errors import ConfigError
 from .experts import ExpertConfig
 from .methods import Method

@@ -29,11 +29,11 @@ from typing import Any
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecNormalize
 
+from .auto_config import AutoConfig
 from .autosize import is_auto
 from .bc_cache import cached_behavioural_cloning
 from .checkpoints import seed_checkpointing
 from .config import (
-    AutoConfig,
     BCConfig,
     CriticConfig,
     EvalConfig,

@@ -69,7 +69,7 @@ def _planned(mode: str, params: dict[str, str]) -> str:
     """The label a run of ``mode`` with ``params`` will get (:func:`run_label`)."""
     from dataclasses import asdict
 
-    from acpstudy.config import AutoConfig
+    from acpstudy.auto_config import AutoConfig
     from acpstudy.params import convert, lookup
 
     defaults = asdict(AutoConfig())
@@ -84,7 +84,7 @@ def run_label(row: dict[str, Any]) -> str:
     made before a default changed keeps what it ran with)."""
     from dataclasses import asdict
 
-    from acpstudy.config import AutoConfig
+    from acpstudy.auto_config import AutoConfig
 
     params = {k: v for k, v in row.get("params", {}).items()
               if k not in MODES[row["mode"]] and not k.startswith("auto.")}

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 import torch as th
 
+from acpstudy.auto_config import AutoConfig
 from acpstudy.autosize import _grow
-from acpstudy.config import AutoConfig, BCConfig, EvalConfig
+from acpstudy.config import BCConfig, EvalConfig
 from acpstudy.data import Trajectories
 from acpstudy.demonstrations import collect_demonstrations
 from acpstudy.envs import make_vec_env
