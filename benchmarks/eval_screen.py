@@ -34,6 +34,7 @@ from typing import Any
 
 GRID_K = (3, 5, 10)
 GRID_AT = (0.6, 0.7, 0.8, 0.9)
+GRID_Z = (0.0, 2.0, 3.0)  #: ``eval.screen_z``: 0, the threshold alone
 
 
 def _run(args: argparse.Namespace) -> None:
@@ -103,11 +104,12 @@ def _read(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def replay(row: dict[str, Any], k: int, at: float) -> dict[str, Any]:
-    """One seed's run as a screen of ``k`` episodes at ``screen_at = at`` would have evaluated it,
-    up to where that run would have stopped (its first full evaluation at G_tar), the first and
-    the budget's evaluations in full, as fine-tuning does; beside it the unscreened run, which
-    stops at the true n_fine."""
+def replay(row: dict[str, Any], k: int, at: float, z: float = 0.0) -> dict[str, Any]:
+    """One seed's run as a screen of ``k`` episodes at ``screen_at = at`` (and ``screen_z = z``:
+    G_tar within z standard errors above the screen's mean) would have evaluated it, up to where
+    that run would have stopped (its first full evaluation at G_tar), the first and the budget's
+    evaluations in full, as fine-tuning does; beside it the unscreened run, which stops at the
+    true n_fine."""
     target, r0 = row["target"], row["r0"]
     threshold = r0 + at * (target - r0) if target > r0 else -math.inf
     points = row["points"]
@@ -122,7 +124,10 @@ def replay(row: dict[str, Any], k: int, at: float) -> dict[str, Any]:
             if mean >= target:
                 n_fine_true = p["steps"]
         inner = 0 < i < len(points) - 1
-        passes = not inner or sum(returns[:k]) / k >= threshold
+        head = returns[:k]
+        m = sum(head) / k
+        sd = math.sqrt(sum((r - m) ** 2 for r in head) / (k - 1)) if k > 1 else 0.0
+        passes = not inner or (m >= threshold and not (z > 0 and m + z * sd / math.sqrt(k) < target))
         screened_steps += sum(lengths) if passes else sum(lengths[:k])
         if mean >= target and passes:
             n_fine_screened = p["steps"]
@@ -163,21 +168,20 @@ def _report(args: argparse.Namespace) -> None:
     for r in rows:
         groups.setdefault((r["task"], r["method"]), []).append(r)
     result: list[dict[str, Any]] = []
-    lines += ["| task | method | K | screen_at | saved | missed | n_fine true | n_fine screened |",
-              "|---|---|---:|---:|---:|---:|---|---|"]
+    lines += ["| task | method | K | screen_at | screen_z | saved | missed | n_fine true | n_fine screened |",
+              "|---|---|---:|---:|---:|---:|---:|---|---|"]
     for (task, method), group in groups.items():
-        for k in GRID_K:
-            for at in GRID_AT:
-                reps = [replay(r, k, at) for r in group]
-                full = sum(x["eval_steps"] for x in reps)
-                saved = 1 - sum(x["eval_steps_screened"] for x in reps) / max(full, 1)
-                missed = sum(x["missed"] for x in reps)
-                fmt = lambda v: "-" if v is None else f"{v / 1000:.1f}k"  # noqa: E731
-                true = ", ".join(fmt(x["n_fine"]) for x in reps)
-                screened = ", ".join(fmt(x["n_fine_screened"]) for x in reps)
-                lines.append(f"| {task} | {method} | {k} | {at} | {saved:.0%} | {missed} | {true} | {screened} |")
-                result.append({"task": task, "method": method, "k": k, "screen_at": at, "saved": saved,
-                               "missed": missed, "per_seed": reps})
+        for k, at, z in ((k, at, z) for k in GRID_K for at in GRID_AT for z in GRID_Z):
+            reps = [replay(r, k, at, z) for r in group]
+            full = sum(x["eval_steps"] for x in reps)
+            saved = 1 - sum(x["eval_steps_screened"] for x in reps) / max(full, 1)
+            missed = sum(x["missed"] for x in reps)
+            fmt = lambda v: "-" if v is None else f"{v / 1000:.1f}k"  # noqa: E731
+            true = ", ".join(fmt(x["n_fine"]) for x in reps)
+            screened = ", ".join(fmt(x["n_fine_screened"]) for x in reps)
+            lines.append(f"| {task} | {method} | {k} | {at} | {z:g} | {saved:.0%} | {missed} | {true} | {screened} |")
+            result.append({"task": task, "method": method, "k": k, "screen_at": at, "screen_z": z, "saved": saved,
+                           "missed": missed, "per_seed": reps})
     (out / "report.md").write_text("\n".join(lines) + "\n")
     (out / "report.json").write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {out / 'report.md'}", file=sys.stderr)

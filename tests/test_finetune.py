@@ -239,6 +239,10 @@ def test_the_target_is_judged_only_on_full_evaluations(ip_task: TaskSpec, ip_dem
     again, _ = _run(ip_task, *_setup(ip_task, ip_demos, residual=False, pretrain=False), replace(cfg, target=best))
     assert [p.mean for p in again.curve] == [p.mean for p in result.curve]
     assert again.reached and again.n_fine == 256
+    # the threshold passed at every point, but G_tar far beyond the screen's spread: screened all the same
+    tested = replace(cfg, screen_threshold=-np.inf, eval=replace(ev, screen_z=3.0))
+    by_test, _ = _run(ip_task, *_setup(ip_task, ip_demos, residual=False, pretrain=False), tested)
+    assert [p.screened for p in by_test.curve] == [False, True, True, True, False]
 
 
 def test_far_evaluations_space_out_while_the_mean_is_below_far_at(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
@@ -272,6 +276,35 @@ def test_screen_settings_are_checked_and_absent_from_a_record_while_off() -> Non
 def _zero_actor(obs: np.ndarray) -> np.ndarray:
     """No force: the pole falls, sooner or later depending on the initial state."""
     return np.zeros((len(obs), 1), dtype=np.float32)
+
+
+def test_a_screen_with_a_test_stops_where_g_tar_is_beyond_z_standard_errors(ip_task: TaskSpec) -> None:
+    """The falling pole's returns vary with the initial state: the first three episodes' mean and
+    spread put G_tar in or out of reach, the threshold passed either way."""
+    with VectorEvaluator(ip_task.env_id, n_episodes=6, seed=4) as full, \
+            VectorEvaluator(ip_task.env_id, n_episodes=6, seed=4) as screened:
+        outcomes = []
+        for above in (-1e-6, 1e-6, None):
+            head = np.asarray(full.evaluate(_zero_actor).returns[:3])
+            assert head.std() > 0
+            reach = head.mean() + 2.0 * head.std(ddof=1) / np.sqrt(3)
+            target = np.inf if above is None else reach + above * max(1.0, abs(reach))
+            ev = screened.evaluate(_zero_actor, screen=3, threshold=-np.inf, target=target,
+                                   z=0.0 if above is None else 2.0)
+            outcomes.append((ev.screened, len(ev.returns)))
+    # within reach: in full; a hair beyond: the screen alone; no test (z = 0): in full, G_tar or not
+    assert outcomes == [(False, 6), (True, 3), (False, 6)]
+
+
+def test_the_screen_s_test_is_checked_and_recorded_only_when_on() -> None:
+    from acpstudy.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="eval.screen_z needs eval.screen of at least 2 episodes, got 0"):
+        EvalConfig(screen_z=3.0)
+    with pytest.raises(ConfigError, match="eval.screen_z must be a finite number >= 0"):
+        EvalConfig(screen=5, screen_z=-1.0)
+    assert "screen_z" not in EvalConfig(screen=5).to_dict()  # the records and hashes of screens before it
+    assert EvalConfig(screen=5, screen_z=3.0).to_dict()["screen_z"] == 3.0
 
 
 def test_a_confirmation_pools_fresh_episodes_and_leaves_the_later_evaluations_alone(ip_task: TaskSpec) -> None:
