@@ -45,6 +45,10 @@
 # more with Table I's n_rol, in a study <task>-acp-nrolpaper; the cell is the better of the two and
 # states its 2 trials), EVAL_SCREEN (K: screened evaluations, --eval-screen K, on the tasks evaluated
 # every 2,000 steps, whose episodes run to 1,000 steps; default off; benchmarks/results/eval_screen/),
+# EVAL_SCREEN_Z (Z: with EVAL_SCREEN, on the searches' studies only, --set eval.screen_z=Z: a screened
+# evaluation runs in full only if G_tar lies within Z standard errors above the screen's mean; a
+# study that exists keeps its own setting, so the default passes stay as they ran; default off;
+# benchmarks/results/eval_screen/estimate.md),
 # EVAL_CONFIRM (K: confirmed crossings, --eval-confirm K, on every task; default off;
 # benchmarks/results/confirm/), EVAL_FAR (K: far evaluations, --eval-far-every K x the task's
 # eval.every: below half of G_tar the next evaluation is that far away; every task but the two
@@ -59,6 +63,7 @@ METHODS=${METHODS:-"acp ap pirl np"}
 BUDGET=${BUDGET:-300000}
 NP_BUDGET=${NP_BUDGET:-1000000}
 EVAL_SCREEN=${EVAL_SCREEN:-}
+EVAL_SCREEN_Z=${EVAL_SCREEN_Z:-}
 EVAL_CONFIRM=${EVAL_CONFIRM:-}
 EVAL_FAR=${EVAL_FAR:-}
 WORKERS=${WORKERS:-1}
@@ -188,6 +193,9 @@ for task in $TASKS; do
     search="$PPO,$BC" other=acp
     [ "$method" = acp ] && search="$PPO,$BC,critic.learning_rate,n_rol,tau" other=ap
     flags=(--study "$task-$method-search" "${SEARCH_FLAGS[@]}" --search "$search")
+    if [ -n "$EVAL_SCREEN_Z" ] && [[ "$(eval_flags "$task")" == *--eval-screen* ]]; then
+      flags+=(--set "eval.screen_z=$EVAL_SCREEN_Z")
+    fi
     if [ "$CARRY" = 1 ]; then  # the study first, so that it can take the other search's best before its workers start
       "$BIN/acpstudy" study create --task "$task" --method "$method" --storage "$STORAGE" --budget "$BUDGET" \
         --seeds "$SEARCH_SEEDS" $(eval_flags "$task") "${flags[@]}" > /dev/null
