@@ -54,7 +54,7 @@ def estimate(storage_url: str) -> dict[str, dict[str, Any]]:
         raise SystemExit(f"screen_estimate: {e}") from None
     rng = np.random.default_rng(0)
     tasks: dict[str, dict[str, Any]] = defaultdict(lambda: {
-        "seeds": 0, "full": 0, "eval_steps": 0, "always_full": True, "reach_points": 0,
+        "seeds": 0, "full": 0, "eval_steps": 0, "reach_points": 0, "eval_seconds": 0.0, "train_seconds": 0.0,
         **{f"skip_{z:g}": 0.0 for z in Z_GRID}, **{f"stopped_{z:g}": 0.0 for z in Z_GRID}})
     for summary in optuna.get_all_study_summaries(storage):
         study = optuna.load_study(study_name=summary.study_name, storage=storage)
@@ -72,6 +72,9 @@ def estimate(storage_url: str) -> dict[str, dict[str, Any]]:
                 record = per_seed.get(curve["seed"], {})
                 row["seeds"] += 1
                 row["eval_steps"] += int(record.get("eval_steps", 0))
+                wall = record.get("wall_seconds", {})
+                row["eval_seconds"] += float(wall.get("evaluation", 0.0))
+                row["train_seconds"] += float(wall.get("finetune", 0.0))
                 screened = set(curve.get("screened", []))
                 last = len(curve["steps"]) - 1
                 for i in range(1, last + 1):
@@ -97,15 +100,18 @@ def report(tasks: dict[str, dict[str, Any]], storage_url: str) -> str:
              "of inner full evaluations below G_tar the test would have stopped at the screen; *saved*: the "
              "evaluation steps that is, an episode at the time limit, against all the evaluation steps of "
              "those seeds; *stopped at G_tar*: the expected count of points where a seed reached G_tar and "
-             "the test would have stopped it (that seed's n_fine then moves to its next point that passes).",
-             "", "| task | seeds | K of N | inner full evaluations | "
+             "the test would have stopped it (that seed's n_fine then moves to its next point that passes); "
+             "*eval share*: the seeds' evaluation seconds over fine-tuning's (training + evaluation), "
+             "so that a saving in evaluation steps times it is about the saving in fine-tuning time.",
+             "", "| task | seeds | K of N | eval share | inner full evaluations | "
              + " | ".join(f"skipped, z = {z:g} | saved, z = {z:g} | stopped at G_tar, z = {z:g}" for z in Z_GRID)
              + " | points at G_tar |",
-             "|---|---:|---:|---:|" + "---:|---:|---:|" * len(Z_GRID) + "---:|"]
+             "|---|---:|---:|---:|---:|" + "---:|---:|---:|" * len(Z_GRID) + "---:|"]
     for env_id, row in sorted(tasks.items()):
         cells = [f"{row['skip_' + f'{z:g}']:.0f} | {row.get('saved_' + f'{z:g}', 0.0) / max(row['eval_steps'], 1):.0%} "
                  f"| {row['stopped_' + f'{z:g}']:.2f}" for z in Z_GRID]
-        lines.append(f"| {env_id} | {row['seeds']} | {row['k']} of {row['n']} | {row['full']} | "
+        share = row["eval_seconds"] / max(row["eval_seconds"] + row["train_seconds"], 1e-9)
+        lines.append(f"| {env_id} | {row['seeds']} | {row['k']} of {row['n']} | {share:.0%} | {row['full']} | "
                      + " | ".join(cells) + f" | {row['reach_points']} |")
     lines += ["", "Only the tasks whose evaluation episodes run to the time limit are exact in *saved* "
               "(Pusher, Reacher, HalfCheetah, Swimmer, HumanoidStandup, the Fetch tasks); where episodes end "

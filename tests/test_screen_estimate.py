@@ -40,7 +40,7 @@ def test_the_estimate_counts_the_inner_full_evaluations_and_what_the_test_would_
 
     out = tmp_path / "estimate.md"
     screen_estimate.main(["--storage", url, "--out", str(out)])
-    assert "| InvertedPendulum-v5 | 1 | 3 of 6 |" in out.read_text()
+    assert "| InvertedPendulum-v5 | 1 | 3 of 6 | " in out.read_text()
 
 
 def test_a_storage_without_a_screened_trial_is_one_line(tmp_path: Path, quick_spec, cache_dir: Path) -> None:
