@@ -46,9 +46,10 @@
 # states its 2 trials), EVAL_SCREEN (K: screened evaluations, --eval-screen K, on the tasks evaluated
 # every 2,000 steps, whose episodes run to 1,000 steps; default off; benchmarks/results/eval_screen/),
 # EVAL_SCREEN_Z (Z: with EVAL_SCREEN, on the searches' studies only, --set eval.screen_z=Z: a screened
-# evaluation runs in full only if G_tar lies within Z standard errors above the screen's mean; a
-# study that exists keeps its own setting, so the default passes stay as they ran; default off;
-# benchmarks/results/eval_screen/estimate.md),
+# evaluation runs in full only if G_tar lies within Z standard errors above the screen's mean;
+# default off; benchmarks/results/eval_screen/estimate.md), SEARCH_EVAL_FAR (K: EVAL_FAR on the
+# searches' studies only; default off). Both leave the default passes alone: `study run` refuses a
+# changed setting on a study that exists, and every SEARCH=1 entry resumes its default pass first.
 # EVAL_CONFIRM (K: confirmed crossings, --eval-confirm K, on every task; default off;
 # benchmarks/results/confirm/), EVAL_FAR (K: far evaluations, --eval-far-every K x the task's
 # eval.every: below half of G_tar the next evaluation is that far away; every task but the two
@@ -64,6 +65,7 @@ BUDGET=${BUDGET:-300000}
 NP_BUDGET=${NP_BUDGET:-1000000}
 EVAL_SCREEN=${EVAL_SCREEN:-}
 EVAL_SCREEN_Z=${EVAL_SCREEN_Z:-}
+SEARCH_EVAL_FAR=${SEARCH_EVAL_FAR:-}
 EVAL_CONFIRM=${EVAL_CONFIRM:-}
 EVAL_FAR=${EVAL_FAR:-}
 WORKERS=${WORKERS:-1}
@@ -119,6 +121,17 @@ eval_flags() {  # --eval-every, and with EVAL_SCREEN=K screened evaluations wher
 
 shipped=$("$BIN/acpstudy" experts --json | "$BIN/python" -c 'import json, sys
 print(" ".join(e["task"] for e in json.load(sys.stdin) if e.get("status") == "shipped" and e.get("in_window")))')
+
+search_eval_flags() {  # what a search's study adds to eval_flags: EVAL_SCREEN_Z, SEARCH_EVAL_FAR
+  local every
+  every=$(eval_every "$1")
+  if [ -n "$EVAL_SCREEN_Z" ] && [[ "$(eval_flags "$1")" == *--eval-screen* ]]; then
+    echo "--set eval.screen_z=$EVAL_SCREEN_Z"
+  fi
+  case $1 in InvertedPendulum-v5|InvertedDoublePendulum-v5) ;;
+    *) if [ -n "$SEARCH_EVAL_FAR" ] && [ -z "$EVAL_FAR" ]; then echo "--eval-far-every $((SEARCH_EVAL_FAR * every))"; fi ;;
+  esac
+}
 
 study() {  # task method trials budget seeds [extra flags...]
   local task=$1 method=$2 trials=$3 budget=$4 seeds=$5
@@ -193,9 +206,7 @@ for task in $TASKS; do
     search="$PPO,$BC" other=acp
     [ "$method" = acp ] && search="$PPO,$BC,critic.learning_rate,n_rol,tau" other=ap
     flags=(--study "$task-$method-search" "${SEARCH_FLAGS[@]}" --search "$search")
-    if [ -n "$EVAL_SCREEN_Z" ] && [[ "$(eval_flags "$task")" == *--eval-screen* ]]; then
-      flags+=(--set "eval.screen_z=$EVAL_SCREEN_Z")
-    fi
+    flags+=($(search_eval_flags "$task"))
     if [ "$CARRY" = 1 ]; then  # the study first, so that it can take the other search's best before its workers start
       "$BIN/acpstudy" study create --task "$task" --method "$method" --storage "$STORAGE" --budget "$BUDGET" \
         --seeds "$SEARCH_SEEDS" $(eval_flags "$task") "${flags[@]}" > /dev/null
