@@ -15,7 +15,7 @@ starts its episodes from the same seeds as an unscreened evaluation.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +24,7 @@ from stable_baselines3.common.policies import BasePolicy
 from .envs import make_env
 from .normalization import Normalizer
 
-__all__ = ["Evaluation", "VectorEvaluator", "policy_actor"]
+__all__ = ["Evaluation", "VectorEvaluator", "policy_actor", "screen_passes"]
 
 #: Maps a batch of observations (raw, as the environment returns them) to a batch of actions.
 Actor = Callable[[np.ndarray | dict[str, np.ndarray]], np.ndarray]
@@ -50,6 +50,14 @@ class Evaluation:
     def steps(self) -> int:
         """Environment steps the evaluation took (reported apart from training steps)."""
         return int(sum(self.lengths))
+
+
+def screen_passes(head: Sequence[float] | np.ndarray, threshold: float, target: float = np.inf, z: float = 0.0) -> bool:
+    """Whether a screen's returns ``head`` let the full evaluation run: their mean reaches
+    ``threshold`` and, with ``z`` > 0, ``target`` lies within ``z`` standard errors above it."""
+    mean = float(np.mean(head))
+    out_of_reach = z > 0 and mean + z * float(np.std(head, ddof=1)) / np.sqrt(len(head)) < target
+    return mean >= threshold and not out_of_reach
 
 
 class VectorEvaluator:
@@ -102,10 +110,7 @@ class VectorEvaluator:
         first = range(screen) if screen else range(self.n_episodes)
         self._run(actor, first, seeds, returns, lengths)
         if screen and screen < self.n_episodes:
-            head = returns[:screen]
-            mean = float(np.mean(head))
-            out_of_reach = z > 0 and mean + z * float(np.std(head, ddof=1)) / np.sqrt(screen) < target
-            if mean < threshold or out_of_reach:
+            if not screen_passes(returns[:screen], threshold, target, z):
                 return Evaluation(returns=tuple(float(r) for r in returns[:screen]),
                                   lengths=tuple(int(n) for n in lengths[:screen]), screened=True)
             self._run(actor, range(screen, self.n_episodes), seeds, returns, lengths)

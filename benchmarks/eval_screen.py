@@ -32,6 +32,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from acpstudy.evaluation import screen_passes  # the evaluator's own rule, so that the replay is exact
+
 GRID_K = (3, 5, 10)
 GRID_AT = (0.6, 0.7, 0.8, 0.9)
 GRID_Z = (0.0, 2.0, 3.0)  #: ``eval.screen_z``: 0, the threshold alone
@@ -124,10 +126,7 @@ def replay(row: dict[str, Any], k: int, at: float, z: float = 0.0) -> dict[str, 
             if mean >= target:
                 n_fine_true = p["steps"]
         inner = 0 < i < len(points) - 1
-        head = returns[:k]
-        m = sum(head) / k
-        sd = math.sqrt(sum((r - m) ** 2 for r in head) / (k - 1)) if k > 1 else 0.0
-        passes = not inner or (m >= threshold and not (z > 0 and m + z * sd / math.sqrt(k) < target))
+        passes = not inner or screen_passes(returns[:k], threshold, target, z)
         screened_steps += sum(lengths) if passes else sum(lengths[:k])
         if mean >= target and passes:
             n_fine_screened = p["steps"]
