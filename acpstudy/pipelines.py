@@ -131,8 +131,9 @@ class PipelineConfig:
             raise ConfigError(f"obs_min_std must be a finite number >= 0, got {self.obs_min_std!r}")
         if self.obs_stats_weight is not None:
             check_positive_int("obs_stats_weight", self.obs_stats_weight)
-            if self.frozen_obs_stats:
-                raise ConfigError("obs_stats_weight weighs updating statistics; it needs freeze_obs_stats=false")
+            if not self.method.pretrained or self.frozen_obs_stats:
+                raise ConfigError("obs_stats_weight weighs updating demonstration statistics: " + (
+                    "NP has none" if not self.method.pretrained else "it needs freeze_obs_stats=false"))
         if self.task.target_return is None:
             raise TaskError(f"{self.task.env_id} has no default target return ({self.task.target_note}); give one")
         if self.uses_extended_step_limit:

@@ -138,6 +138,9 @@ def test_humanoid_standup_fine_tunes_with_running_statistics_by_default() -> Non
     assert PipelineConfig(task=standup, method="ap", obs_stats_weight=1000).obs_stats_weight == 1000
     with pytest.raises(ConfigError, match="it needs freeze_obs_stats=false"):
         PipelineConfig(task=standup, method="ap", freeze_obs_stats=True, obs_stats_weight=1000)
+    for task in (standup, hopper):  # NP normalises with its own running statistics, none from demonstrations
+        with pytest.raises(ConfigError, match="NP has none"):
+            PipelineConfig(task=task, method="np", obs_stats_weight=1000)
     # the task record names the setting only where it is not the default, so older records still match
     assert standup.to_dict()["freeze_obs_stats"] is False and "freeze_obs_stats" not in hopper.to_dict()
     # the residual backbone's own statistics: recorded only where they can differ from PPO's
