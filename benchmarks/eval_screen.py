@@ -46,6 +46,7 @@ def _run(args: argparse.Namespace) -> None:
     from acpstudy.evaluation import VectorEvaluator
     from acpstudy.experts import get_expert
     from acpstudy.experts.targets import trivial_return
+    from acpstudy.formatting import EvaluationLines
     from acpstudy.methods import Method
     from acpstudy.params import make_config
     from acpstudy.provenance import collect_provenance
@@ -85,7 +86,9 @@ def _run(args: argparse.Namespace) -> None:
                              params={"budget": args.budget, "eval.every": args.eval_every})
         # the expert of the real task (the bank's): the unreachable target would ask for another one
         expert = get_expert(task, config.expert, cache_dir=args.cache_dir) if config.method.pretrained else None
-        result = pipelines.run_pipeline(config, cache_dir=args.cache_dir, expert=expert)
+        # one line a minute (no target: the run goes past G_tar, where each line would print)
+        result = pipelines.run_pipeline(config, cache_dir=args.cache_dir, expert=expert,
+                                        reporter=EvaluationLines(None, every=60.0))
         points = next(p for p in recorded if len(p) == len(result.curve))
         for point, c in zip(points, result.curve):
             point["steps"] = c.steps
