@@ -121,6 +121,11 @@ def replay(row: dict[str, Any], k: int, at: float, z: float = 0.0) -> dict[str, 
     screened_steps = full_steps = 0
     missed = 0
     n_fine_screened = n_fine_true = None
+    # Every inner point at G_tar in the whole run (which went past its first), and those of them the
+    # screen would have stopped: the miss rate per crossing, beyond the one the stopping run meets.
+    inner_means = [(sum(p["returns"]) / len(p["returns"]), p["returns"]) for p in points[1:-1]]
+    at_target = [returns for mean, returns in inner_means if mean >= target]
+    stopped = sum(not screen_passes(returns[:k], threshold, target, z) for returns in at_target)
     for i, p in enumerate(points):
         returns, lengths = p["returns"], p["lengths"]
         mean = sum(returns) / len(returns)
@@ -137,7 +142,8 @@ def replay(row: dict[str, Any], k: int, at: float, z: float = 0.0) -> dict[str, 
         if mean >= target:
             missed += 1
     return {"eval_steps": full_steps, "eval_steps_screened": screened_steps, "missed": missed,
-            "n_fine": n_fine_true, "n_fine_screened": n_fine_screened}
+            "n_fine": n_fine_true, "n_fine_screened": n_fine_screened,
+            "crossings": len(at_target), "crossings_stopped": stopped}
 
 
 def _report(args: argparse.Namespace) -> None:
@@ -170,8 +176,11 @@ def _report(args: argparse.Namespace) -> None:
     for r in rows:
         groups.setdefault((r["task"], r["method"]), []).append(r)
     result: list[dict[str, Any]] = []
-    lines += ["| task | method | K | screen_at | screen_z | saved | missed | n_fine true | n_fine screened |",
-              "|---|---|---:|---:|---:|---:|---:|---|---|"]
+    lines += ["*stopped at G_tar*: of all the run's inner points whose full mean reached G_tar (the runs go on",
+              "past the first), those whose screen would not pass: the miss rate at any crossing.", "",
+              "| task | method | K | screen_at | screen_z | saved | missed | stopped at G_tar | n_fine true "
+              "| n_fine screened |",
+              "|---|---|---:|---:|---:|---:|---:|---:|---|---|"]
     for (task, method), group in groups.items():
         for k, at, z in ((k, at, z) for k in GRID_K for at in GRID_AT for z in GRID_Z):
             reps = [replay(r, k, at, z) for r in group]
@@ -181,9 +190,13 @@ def _report(args: argparse.Namespace) -> None:
             fmt = lambda v: "-" if v is None else f"{v / 1000:.1f}k"  # noqa: E731
             true = ", ".join(fmt(x["n_fine"]) for x in reps)
             screened = ", ".join(fmt(x["n_fine_screened"]) for x in reps)
-            lines.append(f"| {task} | {method} | {k} | {at} | {z:g} | {saved:.0%} | {missed} | {true} | {screened} |")
+            crossings = sum(x["crossings"] for x in reps)
+            stopped = f"{sum(x['crossings_stopped'] for x in reps)} of {crossings}"
+            lines.append(f"| {task} | {method} | {k} | {at} | {z:g} | {saved:.0%} | {missed} | {stopped} | {true} "
+                         f"| {screened} |")
             result.append({"task": task, "method": method, "k": k, "screen_at": at, "screen_z": z, "saved": saved,
-                           "missed": missed, "per_seed": reps})
+                           "missed": missed, "crossings": crossings,
+                           "crossings_stopped": sum(x["crossings_stopped"] for x in reps), "per_seed": reps})
     (out / "report.md").write_text("\n".join(lines) + "\n")
     (out / "report.json").write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {out / 'report.md'}", file=sys.stderr)
