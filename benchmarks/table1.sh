@@ -48,8 +48,10 @@
 # EVAL_SCREEN_Z (Z: with EVAL_SCREEN, on the searches' studies only, --set eval.screen_z=Z: a screened
 # evaluation runs in full only if G_tar lies within Z standard errors above the screen's mean;
 # default off; benchmarks/results/eval_screen/estimate.md), SEARCH_EVAL_FAR (K: EVAL_FAR on the
-# searches' studies only; default off). Both leave the default passes alone: `study run` refuses a
-# changed setting on a study that exists, and every SEARCH=1 entry resumes its default pass first.
+# searches' studies only; default off), SEARCH_EVAL_SCREEN (K: EVAL_SCREEN on the searches' studies
+# only, for a task whose default passes ran unscreened, as Hopper's ACP did: give it with EVAL_SCREEN=
+# empty; default off). They leave the default passes alone: `study run` refuses a changed setting on
+# a study that exists, and every SEARCH=1 entry resumes its default pass first.
 # EVAL_CONFIRM (K: confirmed crossings, --eval-confirm K, on every task; default off;
 # benchmarks/results/confirm/), EVAL_FAR (K: far evaluations, --eval-far-every K x the task's
 # eval.every: below half of G_tar the next evaluation is that far away; every task but the two
@@ -65,6 +67,7 @@ BUDGET=${BUDGET:-300000}
 NP_BUDGET=${NP_BUDGET:-1000000}
 EVAL_SCREEN=${EVAL_SCREEN:-}
 EVAL_SCREEN_Z=${EVAL_SCREEN_Z:-}
+SEARCH_EVAL_SCREEN=${SEARCH_EVAL_SCREEN:-}
 SEARCH_EVAL_FAR=${SEARCH_EVAL_FAR:-}
 EVAL_CONFIRM=${EVAL_CONFIRM:-}
 EVAL_FAR=${EVAL_FAR:-}
@@ -101,37 +104,10 @@ fi
 . benchmarks/copy_storage.sh
 checkpoint() { copy_storage "$WORK" "$COMMITTED"; }  # the working storage, copied consistently to the committed file
 
-eval_every() {  # sparse evaluations where an episode is 1000 steps (30 of them per evaluation)
-  case $1 in
-    InvertedPendulum-v5|InvertedDoublePendulum-v5|Reacher-v5|Pusher-v5|Fetch*) echo 1000 ;;
-    *) echo 2000 ;;
-  esac
-}
-
-eval_flags() {  # --eval-every, and with EVAL_SCREEN=K screened evaluations where episodes are 1000 steps
-  local every
-  every=$(eval_every "$1")
-  echo "--eval-every $every"
-  if [ -n "$EVAL_SCREEN" ] && [ "$every" = 2000 ]; then echo "--eval-screen $EVAL_SCREEN"; fi
-  case $1 in InvertedPendulum-v5|InvertedDoublePendulum-v5) ;;
-    *) if [ -n "$EVAL_FAR" ]; then echo "--eval-far-every $((EVAL_FAR * every))"; fi ;;
-  esac
-  if [ -n "$EVAL_CONFIRM" ]; then echo "--eval-confirm $EVAL_CONFIRM"; fi
-}
+. benchmarks/table1_flags.sh  # eval_every, eval_flags, search_eval_flags
 
 shipped=$("$BIN/acpstudy" experts --json | "$BIN/python" -c 'import json, sys
 print(" ".join(e["task"] for e in json.load(sys.stdin) if e.get("status") == "shipped" and e.get("in_window")))')
-
-search_eval_flags() {  # what a search's study adds to eval_flags: EVAL_SCREEN_Z, SEARCH_EVAL_FAR
-  local every
-  every=$(eval_every "$1")
-  if [ -n "$EVAL_SCREEN_Z" ] && [[ "$(eval_flags "$1")" == *--eval-screen* ]]; then
-    echo "--set eval.screen_z=$EVAL_SCREEN_Z"
-  fi
-  case $1 in InvertedPendulum-v5|InvertedDoublePendulum-v5) ;;
-    *) if [ -n "$SEARCH_EVAL_FAR" ] && [ -z "$EVAL_FAR" ]; then echo "--eval-far-every $((SEARCH_EVAL_FAR * every))"; fi ;;
-  esac
-}
 
 study() {  # task method trials budget seeds [extra flags...]
   local task=$1 method=$2 trials=$3 budget=$4 seeds=$5
