@@ -46,7 +46,11 @@ def _runs(stdout: str) -> list[dict[str, str]]:
     return runs
 
 
-@pytest.mark.skipif(shutil.which("taskset") is None, reason="taskset (util-linux) is not installed")
+NO_TASKSET = shutil.which("taskset") is None or 0 not in os.sched_getaffinity(0)
+NEEDS_CPU0 = pytest.mark.skipif(NO_TASKSET, reason="needs taskset (util-linux) and CPU 0 in this process's affinity")
+
+
+@NEEDS_CPU0
 def test_each_entry_runs_table1_with_its_own_settings_on_the_given_cores(tmp_path: Path) -> None:
     proc = _run(tmp_path, "0", "c0.db", "Walker2d-v5:acp:SEARCH=1,EVAL_SCREEN_Z=3", "Pusher-v5:acp ap pirl",
                 "Reacher-v5:acp:EVAL_SCREEN=")
@@ -64,19 +68,18 @@ def test_each_entry_runs_table1_with_its_own_settings_on_the_given_cores(tmp_pat
     assert proc.stdout.count("### done") == 3 and "rc=0" in proc.stdout
 
 
-@pytest.mark.skipif(shutil.which("taskset") is None, reason="taskset (util-linux) is not installed")
+@NEEDS_CPU0
 def test_a_core_list_with_a_comma_reaches_taskset_whole(tmp_path: Path) -> None:
     """Settings split at commas; the core list must not (``0,1`` once became ``taskset -c 0 1``)."""
-    if len(os.sched_getaffinity(0)) < 2 or not {0, 1} <= os.sched_getaffinity(0):
+    if not {0, 1} <= os.sched_getaffinity(0):
         pytest.skip("needs CPUs 0 and 1")
     proc = _run(tmp_path, "0,1", "c.db", "Reacher-v5:acp:SEARCH=1")
     (run,) = _runs(proc.stdout)
     assert run["CPUS"] == "0,1" or run["CPUS"] == "0-1"
 
 
+@NEEDS_CPU0
 def test_a_failed_entry_is_reported_and_the_queue_goes_on(tmp_path: Path) -> None:
-    if shutil.which("taskset") is None:
-        pytest.skip("taskset (util-linux) is not installed")
     proc = _run(tmp_path, "0", "c.db", "Reacher-v5:acp", "Pusher-v5:ap", rc=3)
     assert proc.stdout.count("rc=3") == 2 and proc.returncode == 0
 
