@@ -123,8 +123,7 @@ def replay(row: dict[str, Any], k: int, at: float, z: float = 0.0) -> dict[str, 
     n_fine_screened = n_fine_true = None
     # Every inner point at G_tar in the whole run (which went past its first), and those of them the
     # screen would have stopped: the miss rate per crossing, beyond the one the stopping run meets.
-    inner_means = [(sum(p["returns"]) / len(p["returns"]), p["returns"]) for p in points[1:-1]]
-    at_target = [returns for mean, returns in inner_means if mean >= target]
+    at_target = [p["returns"] for p in points[1:-1] if sum(p["returns"]) / len(p["returns"]) >= target]
     stopped = sum(not screen_passes(returns[:k], threshold, target, z) for returns in at_target)
     for i, p in enumerate(points):
         returns, lengths = p["returns"], p["lengths"]
@@ -191,12 +190,11 @@ def _report(args: argparse.Namespace) -> None:
             true = ", ".join(fmt(x["n_fine"]) for x in reps)
             screened = ", ".join(fmt(x["n_fine_screened"]) for x in reps)
             crossings = sum(x["crossings"] for x in reps)
-            stopped = f"{sum(x['crossings_stopped'] for x in reps)} of {crossings}"
-            lines.append(f"| {task} | {method} | {k} | {at} | {z:g} | {saved:.0%} | {missed} | {stopped} | {true} "
-                         f"| {screened} |")
+            stopped = sum(x["crossings_stopped"] for x in reps)
+            lines.append(f"| {task} | {method} | {k} | {at} | {z:g} | {saved:.0%} | {missed} "
+                         f"| {stopped} of {crossings} | {true} | {screened} |")
             result.append({"task": task, "method": method, "k": k, "screen_at": at, "screen_z": z, "saved": saved,
-                           "missed": missed, "crossings": crossings,
-                           "crossings_stopped": sum(x["crossings_stopped"] for x in reps), "per_seed": reps})
+                           "missed": missed, "crossings": crossings, "crossings_stopped": stopped, "per_seed": reps})
     (out / "report.md").write_text("\n".join(lines) + "\n")
     (out / "report.json").write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {out / 'report.md'}", file=sys.stderr)
