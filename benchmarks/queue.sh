@@ -25,7 +25,8 @@ core=$1 committed=$2
 shift 2
 repo=$(cd "$(dirname "$0")/.." && pwd)
 tree=$(cd "${TREE:-$repo}" && pwd)
-committed=$(cd "$(dirname "$committed")" && pwd)/$(basename "$committed")  # table1.sh runs in the tree
+mkdir -p "$(dirname "$committed")"  # table1.sh runs in the tree: the path is made absolute here
+committed=$(cd "$(dirname "$committed")" && pwd)/$(basename "$committed")
 export BIN=${BIN:-$repo/.venv/bin} PYTHONPATH=$tree ACPSTUDY_EXPERT_BANK=$repo/benchmarks/experts \
   WORK=${WORK:-$repo/runs/table1.db} COMMITTED=$committed \
   CHECKPOINTS=${CHECKPOINTS:-$repo/benchmarks/results/reproduction/checkpoints} \
