@@ -66,8 +66,9 @@ def test_each_entry_runs_table1_with_its_own_settings_on_the_given_cores(tmp_pat
     assert first["COMMITTED"] == str(Path.cwd() / "c0.db") and first["PYTHONPATH"] == str(tmp_path / "tree")
     assert first["WORK"] == str(tmp_path / "work.db")
     # a COMMITTED in a folder that does not exist yet is made there, not at the root
-    proc = _run(tmp_path, "0", str(tmp_path / "new" / "c.db"), "Reacher-v5:acp")
-    assert _runs(proc.stdout)[0]["COMMITTED"] == str(tmp_path / "new" / "c.db")
+    again = tmp_path / "again"
+    other = _run(again, "0", str(again / "new" / "c.db"), "Reacher-v5:acp")
+    assert _runs(other.stdout)[0]["COMMITTED"] == str(again / "new" / "c.db")
     assert proc.stdout.count("### done") == 3 and "rc=0" in proc.stdout
 
 
