@@ -18,7 +18,8 @@ per-parameter-group learning rate (the actor's may differ from the critic's and 
 * Guards (:class:`~acpstudy.config.GuardConfig`): SB3's ``target_kl`` and
   ``normalize_advantage``, the actor's learning rate scaled and warmed up, a fixed log-std.
 * ACP with the residual architecture: the actor backbone stays frozen throughout and, under
-  running statistics, sees observations normalised with the demonstrations' (``backbone_obs_rms``).
+  running statistics, sees observations normalised with the demonstrations' (``backbone_obs_rms``);
+  or the whole actor does, of any pretrained method (``actor_obs_rms``), the critic seeing PPO's.
 
 PIRL's convergence rule (a moving average of the value losses): :mod:`acpstudy.pirl`.
 """
@@ -50,6 +51,7 @@ from .policies import (
     backbone_parameters,
     grouped_optimizer,
     log_std_parameters,
+    set_actor_input,
     set_backbone_input,
     set_trainable,
 )
@@ -82,6 +84,8 @@ class FineTuneConfig:
     freeze_backbone: bool = False  #: residual architecture: keep the actor backbone frozen
     #: the statistics the frozen backbone learned on, kept for it while fine-tuning's move (None: it sees PPO's)
     backbone_obs_rms: RunningMeanStd | None = None
+    #: the same for the whole actor (its policy built with ``fixed_actor_input``; None: it sees PPO's)
+    actor_obs_rms: RunningMeanStd | None = None
     guard: GuardConfig = field(default_factory=GuardConfig.off)
     #: With ``eval.screen``: the mean return the screen's episodes must reach for the full
     #: evaluation (the pipelines set it from ``eval.screen_at`` and the task's trivial return).
@@ -233,11 +237,14 @@ class _Schedule:
             set_trainable(log_std_parameters(self.model.policy), False)
 
     def _fix_backbone_input(self) -> None:
-        """Renormalise the backbone's input with ``cfg.backbone_obs_rms``, from the statistics PPO
-        normalises with now. Set once per update, so a rollout and the update on it agree."""
-        fixed, current = self.cfg.backbone_obs_rms, self.normalizer.obs_rms
-        if fixed is not None and current is not None:
-            set_backbone_input(self.model.policy, *renormalisation(current, fixed), clip=self.normalizer.clip_obs)
+        """Renormalise the backbone's input with ``cfg.backbone_obs_rms`` and the actor's with
+        ``cfg.actor_obs_rms``, from the statistics PPO normalises with now. Set once per update, so
+        a rollout and the update on it agree."""
+        current = self.normalizer.obs_rms
+        for fixed, set_input in ((self.cfg.backbone_obs_rms, set_backbone_input),
+                                 (self.cfg.actor_obs_rms, set_actor_input)):
+            if fixed is not None and current is not None:
+                set_input(self.model.policy, *renormalisation(current, fixed), clip=self.normalizer.clip_obs)
 
     def _frozen_phase_over(self) -> bool:
         if self.updates < self.cfg.guard.actor_frozen_updates:

@@ -69,6 +69,8 @@ _TOP = {
     "head_arch": Parameter("head_arch", tuple, "residual head hidden layers, e.g. 64 or 64,64"),
     "backbone_fixed_stats": Parameter("backbone_fixed_stats", bool,
                                       "ACP: the frozen backbone keeps the demonstrations' statistics when PPO's run"),
+    "actor_fixed_stats": Parameter("actor_fixed_stats", bool,
+                                   "the whole actor keeps the demonstrations' statistics when PPO's run"),
     "freeze_obs_stats": Parameter("freeze_obs_stats", bool,
                                   "keep pretraining's observation statistics (default: the task's)"),
     "obs_min_std": Parameter("obs_min_std", float, "floor of the demonstration statistics' std (default: the task's)"),

@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 from gymnasium import spaces
-from stable_baselines3.common.vec_env import VecNormalize
 
 from .auto_config import AutoConfig
 from .autosize import is_auto
@@ -56,7 +55,7 @@ from .policies import build_policy, policy_spec
 from .provenance import collect_provenance
 from .results import PipelineResult
 from .seeding import stage_seeds, torch_threads
-from .stages import CriticStage, check_demonstrations, critic_stage, demonstration_stage
+from .stages import CriticStage, check_demonstrations, critic_stage, demonstration_stage, save_outputs
 from .tasks import TaskSpec
 
 __all__ = [
@@ -94,6 +93,8 @@ class PipelineConfig:
     head_arch: tuple[int, ...] | None = None  #: residual head's hidden layers (None: one, backbone-wide)
     #: residual actor under running statistics: the frozen backbone keeps the demonstrations' ones
     backbone_fixed_stats: bool = True
+    #: pretrained methods under running statistics: the whole actor keeps the demonstrations' ones
+    actor_fixed_stats: bool = False
     freeze_obs_stats: bool | None = None  #: keep pretraining's observation statistics (None: the task's)
     obs_stats_weight: int | None = None  #: steps updating demonstration statistics weigh (None: theirs)
     #: floor of the per-dimension std of the demonstration statistics (0: none; None: the task's)
@@ -134,6 +135,8 @@ class PipelineConfig:
             if not self.method.pretrained or self.frozen_obs_stats:
                 raise ConfigError("obs_stats_weight weighs updating demonstration statistics: " + (
                     "NP has none" if not self.method.pretrained else "it needs freeze_obs_stats=false"))
+        if self.actor_fixed_stats and not self.method.pretrained:
+            raise ConfigError("actor_fixed_stats keeps the demonstration statistics for the actor: NP has none")
         if self.task.target_return is None:
             raise TaskError(f"{self.task.env_id} has no default target return ({self.task.target_note}); give one")
         if self.uses_extended_step_limit:
@@ -190,7 +193,12 @@ class PipelineConfig:
     @property
     def backbone_stats_matter(self) -> bool:
         """Whether ``backbone_fixed_stats`` can change anything: a residual actor under running statistics."""
-        return self.uses_residual and not self.frozen_obs_stats
+        return self.uses_residual and not self.frozen_obs_stats and not self.fixed_actor_stats
+
+    @property
+    def fixed_actor_stats(self) -> bool:
+        """Whether the whole actor sees the demonstration statistics: asked for, and they can move."""
+        return self.actor_fixed_stats and self.method.pretrained and not self.frozen_obs_stats
 
     @property
     def tolerance(self) -> float | None:
@@ -227,6 +235,7 @@ class PipelineConfig:
             "head_arch": list(self.head_arch) if self.head_arch else None,
             "freeze_obs_stats": self.frozen_obs_stats,
             **({"backbone_fixed_stats": self.backbone_fixed_stats} if self.backbone_stats_matter else {}),
+            **({"actor_fixed_stats": True} if self.fixed_actor_stats else {}),
             "obs_min_std": self.min_std,
             **({"obs_stats_weight": self.obs_stats_weight} if self.obs_stats_weight is not None else {}),
             "pirl_threshold": self.pirl_threshold if self.method is Method.PIRL else None,
@@ -277,7 +286,8 @@ def run_pipeline(
     act_dim = action_dim(raw_venv.action_space)  # a Discrete action is one number (its index)
 
     policy_class, policy_kwargs = policy_spec(ppo, pretrained=method.pretrained, residual=config.uses_residual,
-                                              log_std=config.bc.log_std, head_arch=config.head_arch)
+                                              log_std=config.bc.log_std, head_arch=config.head_arch,
+                                              fixed_actor_input=config.fixed_actor_stats)
     # Built now for its observation space (VecNormalize bounds it); its statistics are set below.
     venv = wrap_vec_normalize(raw_venv, ppo)
     policy = build_policy(policy_class, policy_kwargs, venv.observation_space, venv.action_space, seed=seeds["bc"])
@@ -334,6 +344,7 @@ def run_pipeline(
         pirl_patience=config.pirl_patience,
         freeze_backbone=config.uses_residual,
         backbone_obs_rms=obs_rms if config.backbone_stats_matter and config.backbone_fixed_stats else None,
+        actor_obs_rms=obs_rms if config.fixed_actor_stats else None,
         guard=config.guard_config,
         screen_threshold=screen_threshold(task, config.eval),
         far_threshold=far_threshold(task, config.eval),
@@ -383,17 +394,7 @@ def run_pipeline(
         resumed_at=ft.resumed_at,
     )
     if output_dir is not None:
-        _save_outputs(Path(output_dir), result, model, venv, demos)
+        save_outputs(Path(output_dir), result, model, venv, demos)
     venv.close()
     return result
 
-
-def _save_outputs(directory: Path, result: PipelineResult, model: Any, venv: Any, demos: Trajectories | None) -> None:
-    directory.mkdir(parents=True, exist_ok=True)
-    # The fine-tuning hook holds the evaluator and the reporter: not part of the model.
-    model.save(directory / "model.zip", exclude=["after_update", "stop_requested"])
-    if isinstance(venv, VecNormalize):
-        venv.save(str(directory / "vecnormalize.pkl"))
-    if demos is not None:
-        demos.save(directory / "demonstrations.npz")
-    (directory / "result.json").write_text(result.to_json(indent=2))

@@ -9,7 +9,8 @@ to the action mean (for a discrete action space: to the logits of a categorical 
 all of it; during fine-tuning the backbone stays frozen, so the head keeps direct access to the
 observation through the residual connection. Where fine-tuning's observation statistics move
 on from the demonstrations', the backbone can keep seeing observations normalised as it learned
-them (:func:`set_backbone_input`).
+them (:func:`set_backbone_input`), or the whole actor can, the critic seeing PPO's
+(:class:`RenormalisedFlatten` as the actor's own feature extractor, :func:`set_actor_input`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.utils import ConstantSchedule
 from torch import nn
 
@@ -28,6 +30,7 @@ from .config import ACTIVATIONS, PPOConfig
 from .seeding import torch_seeded
 
 __all__ = [
+    "RenormalisedFlatten",
     "ResidualActorCriticPolicy",
     "ResidualMlpExtractor",
     "actor_parameters",
@@ -37,6 +40,7 @@ __all__ = [
     "grouped_optimizer",
     "log_std_parameters",
     "policy_spec",
+    "set_actor_input",
     "set_backbone_input",
     "set_trainable",
 ]
@@ -49,6 +53,26 @@ def _mlp(in_dim: int, widths: Iterable[int], activation: type[nn.Module]) -> tup
         layers += [nn.Linear(dim, width), activation()]
         dim = width
     return nn.Sequential(*layers), dim
+
+
+class RenormalisedFlatten(FlattenExtractor):
+    """SB3's ``FlattenExtractor``, then ``clip(features * scale + shift, -clip, clip)``: the identity
+    until :func:`set_actor_input`. As the actor's own extractor (``share_features_extractor=False``)
+    it lets the actor see observations normalised with the statistics it learned on while the
+    critic's extractor, another instance never set, passes PPO's through."""
+
+    scale: th.Tensor
+    shift: th.Tensor
+    clip: th.Tensor
+
+    def __init__(self, observation_space: gym.Space[Any]) -> None:
+        super().__init__(observation_space)
+        self.register_buffer("scale", th.ones(self.features_dim))
+        self.register_buffer("shift", th.zeros(self.features_dim))
+        self.register_buffer("clip", th.tensor(float("inf")))
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return th.clamp(super().forward(observations) * self.scale + self.shift, -self.clip, self.clip)
 
 
 class ResidualMlpExtractor(nn.Module):
@@ -123,20 +147,24 @@ class ResidualActorCriticPolicy(ActorCriticPolicy):
 
 
 def policy_spec(
-    ppo: PPOConfig, *, pretrained: bool, residual: bool, log_std: float, head_arch: tuple[int, ...] | None = None
+    ppo: PPOConfig, *, pretrained: bool, residual: bool, log_std: float, head_arch: tuple[int, ...] | None = None,
+    fixed_actor_input: bool = False,
 ) -> tuple[type[ActorCriticPolicy], dict[str, Any]]:
     """The policy class and ``policy_kwargs`` one method fine-tunes.
 
     NP keeps the zoo's network exactly. Pretrained methods use ReLU MLPs of the zoo's sizes (the
     paper: "feedforward networks with ReLU activations ... sized as the zoo's defaults") and
     start from the BC log-std (``e^-2``; a categorical policy has none and ignores it); the
-    residual head defaults to one layer as wide as the backbone's last.
+    residual head defaults to one layer as wide as the backbone's last. ``fixed_actor_input``: the
+    actor gets a feature extractor of its own, :class:`RenormalisedFlatten`.
     """
     kwargs = ppo.policy_kwargs()
     if not pretrained:
         return ActorCriticPolicy, kwargs
     kwargs["activation_fn"] = ACTIVATIONS["relu"]
     kwargs["log_std_init"] = log_std
+    if fixed_actor_input:
+        kwargs.update(features_extractor_class=RenormalisedFlatten, share_features_extractor=False)
     if not residual:
         return ActorCriticPolicy, kwargs
     kwargs["head_arch"] = tuple(head_arch) if head_arch is not None else (ppo.net_pi[-1],)
@@ -186,6 +214,16 @@ def set_backbone_input(policy: ActorCriticPolicy, scale: np.ndarray, shift: np.n
         ex.backbone_scale.copy_(th.as_tensor(scale, dtype=th.float32))
         ex.backbone_shift.copy_(th.as_tensor(shift, dtype=th.float32))
         ex.backbone_clip.fill_(float(clip))
+
+
+def set_actor_input(policy: ActorCriticPolicy, scale: np.ndarray, shift: np.ndarray, clip: float) -> None:
+    """Have the whole actor see ``clip(features * scale + shift, -clip, clip)`` (see
+    :func:`set_backbone_input`); nothing for a policy built without ``fixed_actor_input``."""
+    ex = policy.pi_features_extractor
+    if isinstance(ex, RenormalisedFlatten):
+        ex.scale.copy_(th.as_tensor(scale, dtype=th.float32))
+        ex.shift.copy_(th.as_tensor(shift, dtype=th.float32))
+        ex.clip.fill_(float(clip))
 
 
 def critic_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:

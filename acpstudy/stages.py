@@ -1,4 +1,4 @@
-"""The pipeline's data stages: ``D_exp`` and ``D_rol``, of fixed or automatic size.
+"""The pipeline's data stages: ``D_exp`` and ``D_rol``, of fixed or automatic size; and its outputs.
 
 :func:`~acpstudy.pipelines.run_pipeline` calls these in order; each returns what the next stage
 and the result need. Fixed sizes collect exactly ``n`` steps; ``auto`` grows the data round by
@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecNormalize
 
 from .autosize import AutoReport, auto_demonstrations, auto_rollouts, bc_reaches
 from .data import Trajectories
@@ -28,8 +29,9 @@ from .streams import DemonstrationStream, RolloutStream
 
 if TYPE_CHECKING:
     from .pipelines import PipelineConfig
+    from .results import PipelineResult
 
-__all__ = ["CriticStage", "critic_stage", "demonstration_stage"]
+__all__ = ["CriticStage", "critic_stage", "demonstration_stage", "save_outputs"]
 
 log = logging.getLogger(__name__)
 
@@ -138,3 +140,15 @@ def check_demonstrations(demos: Trajectories, env_id: str, obs_dim: int, act_dim
             f"demonstrations have observations of size {demos.obs_dim} and actions of size "
             f"{demos.act_dim}; {env_id} needs {obs_dim} and {act_dim}"
         )
+
+
+def save_outputs(directory: Path, result: PipelineResult, model: Any, venv: Any, demos: Trajectories | None) -> None:
+    """A run's ``output_dir``: the fine-tuned model, its normalisation, the demonstrations, the result."""
+    directory.mkdir(parents=True, exist_ok=True)
+    # The fine-tuning hook holds the evaluator and the reporter: not part of the model.
+    model.save(directory / "model.zip", exclude=["after_update", "stop_requested"])
+    if isinstance(venv, VecNormalize):
+        venv.save(str(directory / "vecnormalize.pkl"))
+    if demos is not None:
+        demos.save(directory / "demonstrations.npz")
+    (directory / "result.json").write_text(result.to_json(indent=2))

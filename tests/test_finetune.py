@@ -400,3 +400,39 @@ def test_the_backbone_input_is_the_identity_until_set(ip_task: TaskSpec) -> None
     fresh.load_state_dict(older, strict=True)
     assert th.equal(fresh.mlp_extractor.backbone_scale, th.full((4,), 2.0))  # left as they were
     venv.close()
+
+
+def test_the_whole_actor_sees_its_own_statistics_the_critic_ppos(ip_task: TaskSpec, ip_demos: Trajectories) -> None:
+    """actor_obs_rms: every action the policy takes on PPO's normalisation is the one the same
+    weights take on the demonstrations' (up to the clip), while its values stay PPO's."""
+    ppo, fixed = ip_task.ppo, observation_statistics(ip_demos.observations)
+    venv = wrap_vec_normalize(make_vec_env(ip_task.env_id, n_envs=1, seed=3), ppo, obs_rms=fixed)
+    cls, kwargs = policy_spec(ppo, pretrained=True, residual=False, log_std=-2.0, fixed_actor_input=True)
+    policy = build_policy(cls, kwargs, venv.observation_space, venv.action_space, seed=0)
+    plain_cls, plain_kwargs = policy_spec(ppo, pretrained=True, residual=False, log_std=-2.0)
+    plain = build_policy(plain_cls, plain_kwargs, venv.observation_space, venv.action_space, seed=0)
+    plain.load_state_dict(policy.state_dict(), strict=False)  # the same weights, no extractor buffers
+    cfg = FineTuneConfig(target=1e9, budget=96, eval=SPARSE, actor_obs_rms=fixed)
+    _, model = _run(ip_task, policy, kwargs, venv, ppo, cfg)
+    current = venv.obs_rms
+    assert current.count > fixed.count  # the statistics did move on
+    plain.load_state_dict(model.policy.state_dict(), strict=False)
+    raw = np.random.default_rng(0).normal(ip_demos.observations.mean(0), ip_demos.observations.std(0), (16, 4))
+
+    def normalised(rms) -> th.Tensor:
+        return th.as_tensor(np.clip((raw - rms.mean) / np.sqrt(rms.var + 1e-8), -10, 10), dtype=th.float32)
+
+    with th.no_grad():
+        moved, kept = model.policy.get_distribution(normalised(current)), plain.get_distribution(normalised(fixed))
+        th.testing.assert_close(moved.distribution.mean, kept.distribution.mean, rtol=1e-4, atol=1e-5)
+        # the critic sees PPO's statistics: the same value as the plain policy on PPO's normalisation
+        values = model.policy.predict_values(normalised(current))
+        th.testing.assert_close(values, plain.predict_values(normalised(current)))
+        assert not th.allclose(values, plain.predict_values(normalised(fixed)))
+    assert th.equal(model.policy.vf_features_extractor.scale, th.ones(4))
+    # without actor_obs_rms the actor sees what PPO sees
+    venv = wrap_vec_normalize(make_vec_env(ip_task.env_id, n_envs=1, seed=3), ppo, obs_rms=fixed)
+    policy = build_policy(cls, kwargs, venv.observation_space, venv.action_space, seed=0)
+    _, model = _run(ip_task, policy, kwargs, venv, ppo, replace(cfg, actor_obs_rms=None))
+    ex = model.policy.pi_features_extractor
+    assert th.equal(ex.scale, th.ones(4)) and th.equal(ex.shift, th.zeros(4))

@@ -169,6 +169,32 @@ def test_acps_backbone_keeps_the_demonstration_statistics_where_ppos_run(
     assert identity is not fixed  # the saved model carries what its backbone sees
 
 
+def test_the_whole_actor_keeps_the_demonstration_statistics_where_asked(
+    ip_task: TaskSpec, ip_expert: Expert, cache_dir: Path, tmp_path: Path
+) -> None:
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    from acpstudy.params import make_config, read_param
+
+    running = dataclasses.replace(ip_task.with_overrides(target_return=1e9), freeze_obs_stats=False)
+    assert read_param(make_config(running, "acp", params={"actor_fixed_stats": True}), "actor_fixed_stats") is True
+    config = PipelineConfig(task=running, method="acp", seed=2, actor_fixed_stats=True, **{**TINY, "budget": 64})
+    result = run_pipeline(config, cache_dir=cache_dir, expert=ip_expert, output_dir=tmp_path)
+    # recorded; the backbone's own setting is moot then (it sees the actor's input) and not recorded
+    assert result.config["actor_fixed_stats"] is True and "backbone_fixed_stats" not in result.config
+    policy = load_from_zip_file(tmp_path / "model.zip")[1]["policy"]
+    assert not bool((policy["pi_features_extractor.shift"] == 0).all())  # the actor's input renormalised
+    assert bool((policy["vf_features_extractor.shift"] == 0).all())  # the critic's PPO's
+    assert bool((policy["mlp_extractor.backbone_shift"] == 0).all())  # not renormalised twice
+    # recorded only where it changes something, so that every earlier configuration keeps its record
+    frozen = dataclasses.replace(running, freeze_obs_stats=True)
+    for kept in (PipelineConfig(task=running, method="ap"),
+                 PipelineConfig(task=frozen, method="ap", actor_fixed_stats=True)):
+        assert "actor_fixed_stats" not in kept.to_dict()
+    with pytest.raises(ConfigError, match="actor_fixed_stats keeps the demonstration statistics for the actor: NP"):
+        PipelineConfig(task=running, method="np", actor_fixed_stats=True)
+
+
 def test_config_validation() -> None:
     task = get_task("InvertedPendulum-v5")
     with pytest.raises(ConfigError, match="obs_min_std must be a finite number >= 0"):
