@@ -191,7 +191,7 @@ class _Schedule:
 
     def restore(self, state: dict[str, Any], tensors: dict[str, Any]) -> None:
         ckpt.restore(self, state, tensors, CurvePoint, UpdateStats)
-        self._fix_backbone_input()  # from the statistics restored: those the saved update set it from
+        self._fix_fixed_inputs()  # from the statistics restored: those the saved update set it from
         self._apply_trainable()
         self.model.actor_lr_factor = self.cfg.guard.actor_lr_factor(self.actor_updates + 1)
         if self.bar is not None:
@@ -236,7 +236,7 @@ class _Schedule:
         if not self.cfg.guard.log_std_trainable:
             set_trainable(log_std_parameters(self.model.policy), False)
 
-    def _fix_backbone_input(self) -> None:
+    def _fix_fixed_inputs(self) -> None:
         """Renormalise the backbone's input with ``cfg.backbone_obs_rms`` and the actor's with
         ``cfg.actor_obs_rms``, from the statistics PPO normalises with now. Set once per update, so
         a rollout and the update on it agree."""
@@ -283,7 +283,7 @@ class _Schedule:
     def after_update(self, model: FineTunePPO) -> None:
         steps = int(model.num_timesteps)
         self.updates += 1
-        self._fix_backbone_input()
+        self._fix_fixed_inputs()
         actor_trained = not self.frozen
         if self.bar is not None:
             self.bar.update(steps - self.bar.n)

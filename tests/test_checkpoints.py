@@ -155,3 +155,30 @@ def test_a_retried_trial_resumes_its_seed_in_flight(ip_task: TaskSpec, ip_expert
     assert seed0 == study.trials[0].user_attrs["per_seed"][0] and "resumed_at" not in seed0
     assert len(seed1["resumed_at"]) == 1 and 0 < seed1["resumed_at"][0] < 512
     assert not any((tmp_path / "ckpt").iterdir())  # both seeds finished: no checkpoint left
+
+
+def test_a_resumed_actor_keeps_seeing_the_demonstration_statistics(
+    ip_task: TaskSpec, ip_expert: Expert, tmp_path: Path, cache_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """actor_fixed_stats under running statistics: the resumed actor's renormalisation is the one
+    the checkpointed update set, not the identity a freshly built policy has."""
+    impossible = ip_task.with_overrides(target_return=1e9)
+    config = make_config(impossible, Method.AP, params={
+        "budget": BUDGET, "eval.every": 256, "eval.episodes": 2, "eval.dense_until": 0, "n_exp": 300,
+        "freeze_obs_stats": False, "actor_fixed_stats": True})
+    with pytest.raises(Stop):
+        run_pipeline(config, cache_dir=cache_dir, expert=ip_expert, reporter=_stop_at(512), checkpoints=tmp_path,
+                     checkpoint_every=0)
+    _, tensors = seed_checkpointing(config, tmp_path).load()
+    saved = {k: v for k, v in tensors["policy"].items() if k.startswith("pi_features_extractor.")}
+    assert not th.equal(saved["pi_features_extractor.shift"], th.zeros(4))
+    seen: dict[str, th.Tensor] = {}
+
+    def learn(self: FineTunePPO, total_timesteps: int, **kwargs: object) -> FineTunePPO:
+        seen.update({k: v.clone() for k, v in self.policy.state_dict().items() if k in saved})
+        raise Stop("inspected")
+
+    monkeypatch.setattr(FineTunePPO, "learn", learn)
+    with pytest.raises(Stop):
+        run_pipeline(config, cache_dir=cache_dir, expert=ip_expert, checkpoints=tmp_path, checkpoint_every=0)
+    assert seen.keys() == saved.keys() and all(th.equal(seen[k], saved[k]) for k in saved)
