@@ -205,15 +205,22 @@ def backbone_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
     return list(ex.backbone.parameters()) if isinstance(ex, ResidualMlpExtractor) else []
 
 
+def _copy_input(buffers: tuple[th.Tensor, th.Tensor, th.Tensor], scale: np.ndarray, shift: np.ndarray,
+                clip: float) -> None:
+    """Write ``scale, shift, clip`` into the (scale, shift, clip) buffers of a renormalised input."""
+    scale_t, shift_t, clip_t = buffers
+    scale_t.copy_(th.as_tensor(scale, dtype=th.float32))
+    shift_t.copy_(th.as_tensor(shift, dtype=th.float32))
+    clip_t.fill_(float(clip))
+
+
 def set_backbone_input(policy: ActorCriticPolicy, scale: np.ndarray, shift: np.ndarray, clip: float) -> None:
     """Have the residual actor's backbone see ``clip(features * scale + shift, -clip, clip)``: with
     :func:`acpstudy.normalization.renormalisation`, observations normalised with the statistics it
     learned on while PPO's run. Nothing for a plain MLP actor."""
     ex = policy.mlp_extractor
     if isinstance(ex, ResidualMlpExtractor):
-        ex.backbone_scale.copy_(th.as_tensor(scale, dtype=th.float32))
-        ex.backbone_shift.copy_(th.as_tensor(shift, dtype=th.float32))
-        ex.backbone_clip.fill_(float(clip))
+        _copy_input((ex.backbone_scale, ex.backbone_shift, ex.backbone_clip), scale, shift, clip)
 
 
 def set_actor_input(policy: ActorCriticPolicy, scale: np.ndarray, shift: np.ndarray, clip: float) -> None:
@@ -221,9 +228,7 @@ def set_actor_input(policy: ActorCriticPolicy, scale: np.ndarray, shift: np.ndar
     :func:`set_backbone_input`); nothing for a policy built without ``fixed_actor_input``."""
     ex = policy.pi_features_extractor
     if isinstance(ex, RenormalisedFlatten):
-        ex.scale.copy_(th.as_tensor(scale, dtype=th.float32))
-        ex.shift.copy_(th.as_tensor(shift, dtype=th.float32))
-        ex.clip.fill_(float(clip))
+        _copy_input((ex.scale, ex.shift, ex.clip), scale, shift, clip)
 
 
 def critic_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
