@@ -9,7 +9,9 @@ after another, trials of several workers overlap.
 
 * ``compute``: the finished seeds' own wall time (a seed resumed from a checkpoint includes the
   time before the stop that the checkpoint kept);
-* ``in flight``: what the checkpoints under ``--checkpoints`` hold of seeds not finished yet;
+* ``in flight``: what the checkpoints under ``--checkpoints`` hold of seeds not finished yet, each
+  in the row of the studies in progress of its task and pipeline that run its seed (a
+  re-evaluation's fresh seeds are its own);
 * ``worked``: the trials' run time, start to end. A trial left RUNNING by a dead worker ends at
   its last heartbeat, not when a later worker marked it FAIL (a session or days later);
 * ``lost``: worked beyond compute and in flight: the seeds in flight when workers stopped or died,
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import re
 from collections import defaultdict
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -35,6 +38,7 @@ from optuna.storages import BaseStorage
 from optuna.trial import FrozenTrial, TrialState
 
 from acpstudy.errors import AcpStudyError
+from acpstudy.methods import METHODS
 from acpstudy.objectives import RESUMED_ATTR
 from acpstudy.records import SeedResult, TrialRecord
 from acpstudy.reports.collect import StudyInfo
@@ -90,6 +94,9 @@ def replaced_run_seconds(carried: Mapping[str, Any], before: Iterable[FrozenTria
         return float(carried["elapsed_seconds"])
     earlier = [s for t in before for s in t.user_attrs.get("per_seed", [])]
     return sum(seed_seconds(SeedResult.from_dict(s)) for s in carried["per_seed"] if s not in earlier)
+
+
+FOLDER = re.compile(r"(?P<task>.+)-(?P<method>[a-z]+)-seed(?P<seed>\d+)-[0-9a-f]{16}")  # checkpoints.checkpoint_dir
 
 
 def checkpoint_seconds(root: Path | None) -> dict[str, float]:
@@ -152,20 +159,29 @@ def main(argv: list[str] | None = None) -> None:
         raw = summary.user_attrs.get(SPEC_ATTR)
         if raw is not None:
             info = StudyInfo.read(raw, summary.user_attrs.get("acpstudy.task"))
-            studies.append((info, optuna.load_study(study_name=summary.study_name, storage=storage)))
-    heartbeats = last_heartbeats(storage, [t for _, study in studies for t in study.get_trials(deepcopy=False)])
+            seeds = frozenset(raw.get("seeds") or ()) if isinstance(raw, dict) else frozenset()
+            studies.append((info, seeds, optuna.load_study(study_name=summary.study_name, storage=storage)))
+    heartbeats = last_heartbeats(storage, [t for *_, study in studies for t in study.get_trials(deepcopy=False)])
     held = checkpoint_seconds(args.checkpoints)
     rows: dict[tuple[str, str], dict[str, float]] = {}
-    for info, study in studies:
+    running: list[tuple[str, str, frozenset[int], dict[str, float]]] = []  # the studies in progress
+    for info, seeds, study in studies:
         kind = info.method if info.purpose == "tune" else f"{info.method} ({info.purpose})"
         row = rows.setdefault((info.task, kind), defaultdict(float))  # e.g. a search beside the default pass
-        for key, value in study_rows(study, heartbeats).items():
+        own = study_rows(study, heartbeats)
+        for key, value in own.items():
             row[key] = max(row[key], value) if key == "in progress" else row[key] + value
+        if own["in progress"] and info.method in METHODS:
+            running.append((info.task, METHODS[info.method].method.value, seeds, row))
     unmatched = []
-    for folder, seconds in held.items():  # a checkpoint belongs to the one study in progress of its task and method
-        match = [r for (task, kind), r in rows.items() if r["in progress"] and folder.startswith(f"{task}-{kind}-seed")]
+    for folder, seconds in held.items():
+        # a checkpoint belongs to the studies in progress of its task and pipeline whose seeds hold its seed
+        # (a re-evaluation's 1000, 1001, ... or a search's 0, 1, 2): counted if they share one row
+        named = FOLDER.fullmatch(folder)
+        match = {id(row): row for task, method, seeds, row in running if named and task == named["task"]
+                 and method == named["method"] and int(named["seed"]) in seeds}
         if len(match) == 1:
-            match[0]["in flight"] += seconds
+            next(iter(match.values()))["in flight"] += seconds
         else:
             unmatched.append(folder)
     lines = ["Cost of the studies in the storage: environment steps of the finished seeds (n_tot, a missed seed at its "

@@ -1,11 +1,13 @@
 """``benchmarks/study_cost.py``: what a storage's studies cost, on real SQLite studies of NP on
 InvertedPendulum (a few seconds each): a dead worker's trial ends at its last heartbeat, a study
-recreated by ``more_seeds.py`` keeps the replaced trial's run time, checkpoints count in flight."""
+recreated by ``more_seeds.py`` keeps the replaced trial's run time, checkpoints count in flight,
+a re-evaluation's in its own row."""
 
 from __future__ import annotations
 
 import datetime as dt
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import optuna
@@ -78,14 +80,25 @@ def test_checkpoints_count_in_flight_and_studies_of_one_method_add_up(tmp_path: 
     folder = tmp_path / "checkpoints" / "InvertedPendulum-v5-np-seed1-0123456789abcdef"
     folder.mkdir(parents=True)
     (folder / "state.json").write_text(json.dumps({"wall_seconds": 1800.0, "steps": 128}))
-    stray = tmp_path / "checkpoints" / "Hopper-v5-np-seed0-0123456789abcdef"  # no such study here
-    stray.mkdir()
-    (stray / "state.json").write_text(json.dumps({"wall_seconds": 900.0, "steps": 64}))
+    # a re-evaluation in progress beside them (its trial waiting): its fresh seed's checkpoint is its own
+    reeval = replace(quick_spec(method="np", budget=256, seeds=(1000, 1001)), purpose="reeval")
+    create_study("ip-np.reeval-t0", reeval, storage_url=url, cache_dir=cache_dir)
+    for name, hours in (("InvertedPendulum-v5-np-seed1000-fedcba9876543210", 0.25),
+                        ("Hopper-v5-np-seed0-0123456789abcdef", 0.25),  # no such study here
+                        ("InvertedPendulum-v5-np-seed7-0123456789abcdef", 0.25)):  # a seed none of them runs
+        (tmp_path / "checkpoints" / name).mkdir()
+        (tmp_path / "checkpoints" / name / "state.json").write_text(json.dumps({"wall_seconds": hours * 3600}))
     out = tmp_path / "cost.md"
     cost.main(["--storage", url, "--checkpoints", str(folder.parent), "--out", str(out)])
-    (line,) = [x for x in out.read_text().splitlines() if x.startswith("| InvertedPendulum-v5 | np")]
-    cells = [c.strip() for c in line.strip("|").split("|")]
-    assert cells[1] == "np *" and cells[7] == "0.50"  # in flight: the checkpoint's half hour
-    assert (cells[2], cells[3]) == ("1", "2")  # the search's trial; its seed and the one carried
+    rows = {}
+    for line in out.read_text().splitlines():
+        if line.startswith("| InvertedPendulum-v5 | np"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            rows[cells[1]] = cells
+    assert set(rows) == {"np *", "np (reeval) *"}
+    assert rows["np *"][7] == "0.50"  # in flight: the checkpoint's half hour
+    assert (rows["np *"][2], rows["np *"][3]) == ("1", "2")  # the search's trial; its seed and the one carried
+    assert rows["np (reeval) *"][2:4] == ["0", "0"] and rows["np (reeval) *"][7] == "0.25"
     assert out.read_text().splitlines()[-1] == (
-        "Checkpoints of no single study in progress (not counted): Hopper-v5-np-seed0-0123456789abcdef.")
+        "Checkpoints of no single study in progress (not counted): Hopper-v5-np-seed0-0123456789abcdef, "
+        "InvertedPendulum-v5-np-seed7-0123456789abcdef.")
