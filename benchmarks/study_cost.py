@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> None:
     heartbeats = last_heartbeats(storage, [t for *_, study in studies for t in study.get_trials(deepcopy=False)])
     held = checkpoint_seconds(args.checkpoints)
     rows: dict[tuple[str, str], dict[str, float]] = {}
-    running: list[tuple[str, str, frozenset[int], dict[str, float]]] = []  # the studies in progress
+    running: list[tuple[str, str, frozenset[int], tuple[str, str]]] = []  # the studies in progress, their rows
     for info, seeds, study in studies:
         kind = info.method if info.purpose == "tune" else f"{info.method} ({info.purpose})"
         row = rows.setdefault((info.task, kind), defaultdict(float))  # e.g. a search beside the default pass
@@ -172,16 +172,16 @@ def main(argv: list[str] | None = None) -> None:
         for key, value in own.items():
             row[key] = max(row[key], value) if key == "in progress" else row[key] + value
         if own["in progress"] and info.method in METHODS:
-            running.append((info.task, METHODS[info.method].method.value, seeds, row))
+            running.append((info.task, METHODS[info.method].method.value, seeds, (info.task, kind)))
     unmatched = []
     for folder, seconds in held.items():
         # a checkpoint belongs to the studies in progress of its task and pipeline whose seeds hold its seed
         # (a re-evaluation's 1000, 1001, ... or a search's 0, 1, 2): counted if they share one row
         named = FOLDER.fullmatch(folder)
-        match = {id(row): row for task, method, seeds, row in running if named and task == named["task"]
+        match = {key for task, method, seeds, key in running if named and task == named["task"]
                  and method == named["method"] and int(named["seed"]) in seeds}
         if len(match) == 1:
-            next(iter(match.values()))["in flight"] += seconds
+            rows[match.pop()]["in flight"] += seconds
         else:
             unmatched.append(folder)
     lines = ["Cost of the studies in the storage: environment steps of the finished seeds (n_tot, a missed seed at its "
