@@ -24,10 +24,11 @@ import hashlib
 import json
 import logging
 import os
+import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -37,8 +38,8 @@ from .fileio import replacing
 if TYPE_CHECKING:
     from .pipelines import PipelineConfig
 
-__all__ = ["CHECKPOINT_EVERY", "STATE_FILE", "CheckpointError", "Checkpointing", "checkpoint_dir", "config_key",
-           "seed_checkpointing"]
+__all__ = ["CHECKPOINT_EVERY", "STATE_FILE", "CheckpointError", "CheckpointFolder", "Checkpointing", "checkpoint_dir",
+           "config_key", "parse_checkpoint_dir", "seed_checkpointing"]
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +128,23 @@ def seed_checkpointing(config: PipelineConfig, root: str | os.PathLike[str],
 def checkpoint_dir(root: str | os.PathLike[str], env_id: str, method: str, config: dict[str, Any]) -> Path:
     """``<root>/<task>-<method>-seed<seed>-<hash>``: one folder per configuration and seed."""
     return Path(root) / f"{env_id}-{method}-seed{config.get('seed')}-{config_key(config)}"
+
+
+_FOLDER = re.compile(r"(?P<task>.+)-(?P<method>[a-z]+)-seed(?P<seed>\d+)-[0-9a-f]{16}")
+
+
+class CheckpointFolder(NamedTuple):
+    """What a :func:`checkpoint_dir` name says: the task, the pipeline and the seed."""
+
+    task: str
+    method: str
+    seed: int
+
+
+def parse_checkpoint_dir(name: str) -> CheckpointFolder | None:
+    """The inverse of :func:`checkpoint_dir` on a folder's name; None for a name it does not make."""
+    named = _FOLDER.fullmatch(name)
+    return None if named is None else CheckpointFolder(named["task"], named["method"], int(named["seed"]))
 
 
 def numpy_random_state() -> dict[str, Any]:

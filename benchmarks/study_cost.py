@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
-import re
 from collections import defaultdict
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -37,6 +36,7 @@ import optuna
 from optuna.storages import BaseStorage
 from optuna.trial import FrozenTrial, TrialState
 
+from acpstudy.checkpoints import parse_checkpoint_dir
 from acpstudy.errors import AcpStudyError
 from acpstudy.methods import METHODS
 from acpstudy.objectives import RESUMED_ATTR
@@ -95,8 +95,6 @@ def replaced_run_seconds(carried: Mapping[str, Any], before: Iterable[FrozenTria
     earlier = [s for t in before for s in t.user_attrs.get("per_seed", [])]
     return sum(seed_seconds(SeedResult.from_dict(s)) for s in carried["per_seed"] if s not in earlier)
 
-
-FOLDER = re.compile(r"(?P<task>.+)-(?P<method>[a-z]+)-seed(?P<seed>\d+)-[0-9a-f]{16}")  # checkpoints.checkpoint_dir
 
 
 def checkpoint_seconds(root: Path | None) -> dict[str, float]:
@@ -159,27 +157,26 @@ def main(argv: list[str] | None = None) -> None:
         raw = summary.user_attrs.get(SPEC_ATTR)
         if raw is not None:
             info = StudyInfo.read(raw, summary.user_attrs.get("acpstudy.task"))
-            seeds = frozenset(raw.get("seeds") or ()) if isinstance(raw, dict) else frozenset()
-            studies.append((info, seeds, optuna.load_study(study_name=summary.study_name, storage=storage)))
-    heartbeats = last_heartbeats(storage, [t for *_, study in studies for t in study.get_trials(deepcopy=False)])
+            studies.append((info, optuna.load_study(study_name=summary.study_name, storage=storage)))
+    heartbeats = last_heartbeats(storage, [t for _, study in studies for t in study.get_trials(deepcopy=False)])
     held = checkpoint_seconds(args.checkpoints)
     rows: dict[tuple[str, str], dict[str, float]] = {}
     running: list[tuple[str, str, frozenset[int], tuple[str, str]]] = []  # the studies in progress, their rows
-    for info, seeds, study in studies:
+    for info, study in studies:
         kind = info.method if info.purpose == "tune" else f"{info.method} ({info.purpose})"
         row = rows.setdefault((info.task, kind), defaultdict(float))  # e.g. a search beside the default pass
         own = study_rows(study, heartbeats)
         for key, value in own.items():
             row[key] = max(row[key], value) if key == "in progress" else row[key] + value
         if own["in progress"] and info.method in METHODS:
-            running.append((info.task, METHODS[info.method].method.value, seeds, (info.task, kind)))
+            running.append((info.task, METHODS[info.method].method.value, info.seeds, (info.task, kind)))
     unmatched = []
     for folder, seconds in held.items():
         # a checkpoint belongs to the studies in progress of its task and pipeline whose seeds hold its seed
         # (a re-evaluation's 1000, 1001, ... or a search's 0, 1, 2): counted if they share one row
-        named = FOLDER.fullmatch(folder)
-        match = {key for task, method, seeds, key in running if named and task == named["task"]
-                 and method == named["method"] and int(named["seed"]) in seeds}
+        named = parse_checkpoint_dir(folder)
+        match = {key for task, method, seeds, key in running if named and task == named.task
+                 and method == named.method and named.seed in seeds}
         if len(match) == 1:
             rows[match.pop()]["in flight"] += seconds
         else:

@@ -3,6 +3,7 @@ resumes where it was, restored exactly; bad checkpoints are one line and are kep
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import optuna
 import pytest
 import torch as th
 
-from acpstudy.checkpoints import STATE_FILE, CheckpointError, Checkpointing
+from acpstudy.checkpoints import STATE_FILE, CheckpointError, CheckpointFolder, Checkpointing, parse_checkpoint_dir
 from acpstudy.experts import Expert
 from acpstudy.finetune import FineTunePPO
 from acpstudy.params import make_config
@@ -99,6 +100,17 @@ def test_another_configuration_has_its_own_checkpoints(ip_task: TaskSpec, tmp_pa
     folders = {seed_checkpointing(x, tmp_path).directory for x in (a, b, c)}
     same = seed_checkpointing(_config(ip_task), tmp_path).directory
     assert len(folders) == 3 and seed_checkpointing(a, tmp_path).directory == same
+
+
+def test_a_folder_name_says_its_task_pipeline_and_seed(ip_task: TaskSpec, tmp_path: Path) -> None:
+    """What benchmarks/study_cost.py reads to put a checkpoint's time in its study's row."""
+    odd = dataclasses.replace(ip_task, env_id="my-seed3-task-v0")  # a user's id with the separators in it
+    for task, method, seed in ((ip_task, Method.NP, 1002), (odd, Method.ACP, 7)):
+        config = make_config(task, method, seed=seed, params={"budget": BUDGET})
+        name = seed_checkpointing(config, tmp_path).directory.name
+        assert parse_checkpoint_dir(name) == CheckpointFolder(task.env_id, method.value, seed)
+    for name in ("InvertedPendulum-v5-np-seed0", "InvertedPendulum-v5-np-seed0-0123456789abcdef.tmp", "notes"):
+        assert parse_checkpoint_dir(name) is None
 
 
 def test_a_damaged_checkpoint_is_one_line_and_kept(ip_task: TaskSpec, tmp_path: Path, cache_dir: Path) -> None:

@@ -53,6 +53,7 @@ class StudyInfo:
     target: float | None  #: G_tar the study ran to (the stored task's, or the user's)
     budget: int | None = None  #: fine-tuning steps per seed (None: a definition without one)
     expert: str | None = None  #: what its pretraining learned from (:func:`.targets.expert_identity`)
+    seeds: frozenset[int] = frozenset()  #: the seeds every trial runs (a re-evaluation's 1000, 1001, ...)
 
     @classmethod
     def read(cls, spec: Any, task: Any) -> StudyInfo:
@@ -68,7 +69,7 @@ class StudyInfo:
             target = task.get("target_return")
         budget = spec.get("budget")
         return cls(spec["task"], spec["method"], spec["purpose"], grid, None if target is None else float(target),
-                   None if budget is None else int(budget))
+                   None if budget is None else int(budget), seeds=frozenset(int(s) for s in spec.get("seeds") or ()))
 
 
 @dataclass(frozen=True)
