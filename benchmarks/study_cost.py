@@ -96,7 +96,6 @@ def replaced_run_seconds(carried: Mapping[str, Any], before: Iterable[FrozenTria
     return sum(seed_seconds(SeedResult.from_dict(s)) for s in carried["per_seed"] if s not in earlier)
 
 
-
 def checkpoint_seconds(root: Path | None) -> dict[str, float]:
     """Checkpoint folder name (``<task>-<method>-seed<k>-<hash>``) -> the wall time it holds."""
     if root is None or not root.is_dir():
