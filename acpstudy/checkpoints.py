@@ -47,6 +47,8 @@ STATE_FILE = "state.json"
 FORMAT = 1
 #: Default seconds between two checkpoints of a seed: a stop loses at most this much fine-tuning.
 CHECKPOINT_EVERY = 300
+#: Hex digits of the configuration hash in a checkpoint folder's name (:func:`config_key`).
+KEY_LENGTH = 16
 
 
 class CheckpointError(AcpStudyError):
@@ -114,7 +116,7 @@ def _one_line(exc: BaseException) -> str:
 
 def config_key(config: dict[str, Any]) -> str:
     """The hash that names one pipeline configuration's checkpoints (its seed included)."""
-    return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:KEY_LENGTH]
 
 
 def seed_checkpointing(config: PipelineConfig, root: str | os.PathLike[str],
@@ -130,7 +132,7 @@ def checkpoint_dir(root: str | os.PathLike[str], env_id: str, method: str, confi
     return Path(root) / f"{env_id}-{method}-seed{config.get('seed')}-{config_key(config)}"
 
 
-_FOLDER = re.compile(r"(?P<task>.+)-(?P<method>[a-z]+)-seed(?P<seed>\d+)-[0-9a-f]{16}")
+_FOLDER = re.compile(rf"(?P<task>.+)-(?P<method>[a-z]+)-seed(?P<seed>\d+)-[0-9a-f]{{{KEY_LENGTH}}}")
 
 
 class CheckpointFolder(NamedTuple):
