@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> None:
     heartbeats = last_heartbeats(storage, [t for _, study in studies for t in study.get_trials(deepcopy=False)])
     held = checkpoint_seconds(args.checkpoints)
     rows: dict[tuple[str, str], dict[str, float]] = {}
-    running: list[tuple[str, str, frozenset[int], tuple[str, str]]] = []  # the studies in progress, their rows
+    running: list[tuple[tuple[str, str], str, frozenset[int]]] = []  # the studies in progress: row, pipeline, seeds
     for info, study in studies:
         kind = info.method if info.purpose == "tune" else f"{info.method} ({info.purpose})"
         row = rows.setdefault((info.task, kind), defaultdict(float))  # e.g. a search beside the default pass
@@ -168,13 +168,13 @@ def main(argv: list[str] | None = None) -> None:
         for key, value in own.items():
             row[key] = max(row[key], value) if key == "in progress" else row[key] + value
         if own["in progress"] and info.method in METHODS:
-            running.append((info.task, METHODS[info.method].method.value, info.seeds, (info.task, kind)))
+            running.append(((info.task, kind), METHODS[info.method].method.value, info.seeds))
     unmatched = []
     for folder, seconds in held.items():
         # a checkpoint belongs to the studies in progress of its task and pipeline whose seeds hold its seed
         # (a re-evaluation's 1000, 1001, ... or a search's 0, 1, 2): counted if they share one row
         named = parse_checkpoint_dir(folder)
-        match = {key for task, method, seeds, key in running if named and task == named.task
+        match = {key for key, method, seeds in running if named and key[0] == named.task
                  and method == named.method and named.seed in seeds}
         if len(match) == 1:
             rows[match.pop()]["in flight"] += seconds
